@@ -1,0 +1,118 @@
+r"""
+Provide the symbolic helpers shared by the derivation routes.
+
+==================  ========  ====================================================
+Symbol              Shape     Meaning
+==================  ========  ====================================================
+``M``               N x N     inertia matrix
+``q``, ``qd``       N         coordinates and their velocities
+``C``               N x N     Christoffel-form Coriolis matrix (so that
+                              :math:`\dot M - 2C` is skew-symmetric)
+==================  ========  ====================================================
+
+.. math::
+
+    C_{kj} = \sum_i \tfrac12 \left(\frac{\partial M_{kj}}{\partial q_i}
+             + \frac{\partial M_{ki}}{\partial q_j}
+             - \frac{\partial M_{ij}}{\partial q_k}\right) \dot q_i
+
+The paper's eq. (23) drops the middle term: it gives the same :math:`C \dot q` but not a
+skew-symmetric :math:`\dot M - 2C`.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, List, Sequence
+
+import symengine as se
+from symengine.lib.symengine_wrapper import sympy2symengine
+import sympy
+
+
+def christoffel(M: se.DenseMatrix, q: Sequence[se.Symbol],
+                qd: Sequence[se.Symbol]) -> se.DenseMatrix:
+    """Return the Coriolis matrix of ``M`` built from Christoffel symbols of the first kind."""
+    n = len(q)
+    dM = [M.diff(x) for x in q]
+    C = se.zeros(n, n)
+    for k in range(n):
+        for j in range(n):
+            total = se.Integer(0)
+            for i in range(n):
+                term = dM[i][k, j] + dM[j][k, i] - dM[k][i, j]
+                if term != 0:
+                    total += term * qd[i]
+            C[k, j] = total / 2
+    return C
+
+
+def block_diagonal(*blocks: se.DenseMatrix) -> se.DenseMatrix:
+    """Return the block-diagonal matrix of the given blocks."""
+    rows = sum(b.rows for b in blocks)
+    cols = sum(b.cols for b in blocks)
+    out = se.zeros(rows, cols)
+    r0 = c0 = 0
+    for b in blocks:
+        for r in range(b.rows):
+            for c in range(b.cols):
+                out[r0 + r, c0 + c] = b[r, c]
+        r0 += b.rows
+        c0 += b.cols
+    return out
+
+
+def to_sympy(expr: se.Basic) -> sympy.Expr:
+    """Convert a symengine expression into sympy (object conversion, no text)."""
+    return expr._sympy_() if hasattr(expr, '_sympy_') else sympy.Integer(expr)
+
+
+def from_sympy(expr: sympy.Expr) -> se.Basic:
+    """Convert a sympy expression into symengine (object conversion, no text)."""
+    return sympy2symengine(expr)
+
+
+def reduce_pythagorean(expr: sympy.Expr) -> sympy.Expr:
+    """
+    Return ``expr`` expanded and reduced modulo ``sin(x)**2 + cos(x)**2 = 1``.
+
+    Every sine of an argument ``x`` is left at most linear, which is a canonical form for
+    polynomials in sines and cosines: two such expressions are equal iff their reductions are.
+    """
+    expr = sympy.expand(expr)
+    trig = expr.atoms(sympy.sin, sympy.cos)
+    args = sorted({t.args[0] for t in trig}, key=sympy.default_sort_key)
+    if not args:
+        return expr
+    s_syms = {a: sympy.Dummy(f's{k}') for k, a in enumerate(args)}
+    c_syms = {a: sympy.Dummy(f'c{k}') for k, a in enumerate(args)}
+    forward: Dict[sympy.Expr, sympy.Expr] = {}
+    for a in args:
+        forward[sympy.sin(a)] = s_syms[a]
+        forward[sympy.cos(a)] = c_syms[a]
+    poly_expr = sympy.expand(expr.xreplace(forward))
+    for a in args:
+        s, c = s_syms[a], c_syms[a]
+        poly_expr = sympy.expand(poly_expr.replace(
+            lambda e, s=s: e.is_Pow and e.base == s and e.exp.is_Integer and e.exp >= 2,
+            lambda e, s=s, c=c: s ** (int(e.exp) % 2) * (1 - c ** 2) ** (int(e.exp) // 2)))
+    back = {v: k for k, v in forward.items()}
+    return sympy.expand(poly_expr.xreplace(back))
+
+
+def reduce_matrix(M: se.DenseMatrix) -> se.DenseMatrix:
+    """Return ``M`` with every entry reduced by :func:`reduce_pythagorean`."""
+    out = se.zeros(M.rows, M.cols)
+    for r in range(M.rows):
+        for c in range(M.cols):
+            out[r, c] = from_sympy(reduce_pythagorean(to_sympy(M[r, c])))
+    return out
+
+
+def is_zero_matrix(M: se.DenseMatrix) -> bool:
+    """Return True if every entry of ``M`` is exactly zero."""
+    return all(M[r, c] == 0 for r in range(M.rows) for c in range(M.cols))
+
+
+def flatten(M: se.DenseMatrix) -> List[se.Basic]:
+    """Return the entries of ``M`` in row-major order."""
+    return [M[r, c] for r in range(M.rows) for c in range(M.cols)]
