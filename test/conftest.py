@@ -1,0 +1,111 @@
+"""
+Shared pytest set-up for the serialdyn_ros tests.
+
+At import time, before any test module can import rclpy, the ROS environment is isolated:
+discovery stays on this host, every test session gets its own ``ROS_DOMAIN_ID`` (derived
+from the pid, in 1..100), ROS logs go to a fresh temporary directory and log output is not
+buffered (the log directory is removed at exit unless ``SERIALDYN_KEEP_ROS_LOG`` is set).
+``ROS_LOCALHOST_ONLY`` (deprecated since Jazzy) is removed so that it cannot
+clash with ``ROS_AUTOMATIC_DISCOVERY_RANGE``.
+"""
+
+import atexit
+import os
+from pathlib import Path
+import shutil
+import tempfile
+
+import pytest
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
+os.environ['ROS_LOG_DIR'] = tempfile.mkdtemp(prefix='serialdyn-ros-log-')
+if not os.environ.get('SERIALDYN_KEEP_ROS_LOG'):
+    atexit.register(shutil.rmtree, os.environ['ROS_LOG_DIR'], ignore_errors=True)
+os.environ['RCUTILS_LOGGING_BUFFERED_STREAM'] = '0'
+os.environ.pop('ROS_LOCALHOST_ONLY', None)
+
+PACKAGE = 'serialdyn_ros'
+REPO_ROOT = Path(__file__).resolve().parent.parent
+MARKER = Path('share', 'ament_index', 'resource_index', 'packages', PACKAGE)
+
+_outcomes = {'passed': 0, 'failed': 0}
+
+
+def pytest_configure(config):
+    """Register the markers used by this suite."""
+    config.addinivalue_line(
+        'markers',
+        'integration: starts ROS 2 nodes or processes from the installed package '
+        '(slower; needs scripts/setup)')
+
+
+def pytest_report_header(config):
+    """Show the isolated ROS environment in the pytest header."""
+    return (
+        f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} "
+        f"ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']} "
+        f"ROS_LOG_DIR={os.environ['ROS_LOG_DIR']}")
+
+
+def pytest_runtest_logreport(report):
+    """Count the tests that actually ran (passed or failed, in any phase)."""
+    if report.failed:
+        _outcomes['failed'] += 1
+    elif report.passed and report.when == 'call':
+        _outcomes['passed'] += 1
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """
+    Fail a run in which no test ran when ``SERIALDYN_REQUIRE_TESTS`` is set.
+
+    scripts/test sets it, so that a run where everything was skipped or deselected exits
+    with pytest's "no tests collected" status 5 instead of 0.
+    """
+    if not os.environ.get('SERIALDYN_REQUIRE_TESTS'):
+        return
+    if exitstatus == 0 and not any(_outcomes.values()):
+        session.exitstatus = pytest.ExitCode.NO_TESTS_COLLECTED
+
+
+def is_ci():
+    """Return whether this runs under CI (``CI`` set to a true value)."""
+    return os.environ.get('CI', '').strip().lower() not in ('', '0', 'false', 'no')
+
+
+def find_installed_prefix():
+    """
+    Return the colcon install prefix of this package, or None if it is not built.
+
+    The prefix is looked up first on ``AMENT_PREFIX_PATH`` (set by scripts/env.sh), then
+    in this repository's ``install/`` directory.
+    """
+    candidates = [
+        Path(entry) for entry in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+        if entry
+    ]
+    candidates.append(REPO_ROOT / 'install' / PACKAGE)
+    for prefix in candidates:
+        if (prefix / MARKER).is_file():
+            return prefix.resolve()
+    return None
+
+
+@pytest.fixture(scope='session')
+def installed_prefix():
+    """
+    Return the install prefix ``install/serialdyn_ros`` of the built package.
+
+    Skips when the package is not built, except under CI (``CI=true``), where a missing
+    build is an error.
+    """
+    prefix = find_installed_prefix()
+    if prefix is None:
+        reason = (
+            f'{PACKAGE} is not built: no {MARKER} under AMENT_PREFIX_PATH or '
+            f'{REPO_ROOT / "install" / PACKAGE}; run scripts/setup (or scripts/test)')
+        if is_ci():
+            pytest.fail(reason)
+        pytest.skip(reason)
+    return prefix
