@@ -1,0 +1,1 @@
+"""Derive the dynamics of two serially connected arms (core, ROS-free)."""
