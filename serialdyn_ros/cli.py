@@ -1,0 +1,588 @@
+r"""
+Run the ``serialdyn`` command: evaluate, derive, describe and time a coupled system.
+
+.. math::
+
+    M(q)\,\ddot q + C(q, \dot q)\,\dot q + K q + G(q) = B \tau
+
+==============================  ==============================================================
+Command                         Output
+==============================  ==============================================================
+``serialdyn eval SYSTEM``       one JSON object: ``M``, ``C``, ``G``, ``K``, ``B``, ``blocks``,
+                                ``generalized_forces`` (:math:`M\ddot q + C\dot q + Kq + G`),
+                                energies, the parameters used
+``serialdyn derive SYSTEM``     closed-form terms (text as the paper prints them, latex,
+                                python or json), see :mod:`serialdyn_ros.core.printing`
+``serialdyn info SYSTEM``       coordinates, actuated joints, parameters, beam constants
+``serialdyn time SYSTEM``       derivation times of the composed and direct routes
+``serialdyn cache list|clear``  the model cache (:mod:`serialdyn_ros.core.cache`)
+``serialdyn bench ...``         the benchmarks (``python -m bench.run ...``, source tree only)
+==============================  ==============================================================
+
+``SYSTEM`` is a YAML file (``shared/spec/system-description.md``) or the name of an
+embedded configuration (``mobile_manipulator``, ``macro_micro``), looked up in the package
+share directory and then in the source tree's ``config/``.  Every user error exits with
+status 2 and one line ``serialdyn: error: <message>`` on stderr.
+
+Numbers after ``--q``, ``--qd``, ``--qdd`` and ``--gravity`` may be given as separate
+words (``--q 0 -1e-3 2``) or comma separated (``--q=0,-1e-3,2``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import os
+from pathlib import Path
+import platform
+import sys
+import time
+from typing import Dict, List, Mapping, NoReturn, Optional, Sequence
+
+import numpy as np
+
+PROG = 'serialdyn'
+PACKAGE = 'serialdyn_ros'
+NUMBER_LIST_OPTIONS = ('--q', '--qd', '--qdd', '--gravity')
+DEFAULT_REPEAT = 3
+
+
+class CliError(Exception):
+    """Report a user error; the message becomes the one stderr line."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """Turn argparse's usage errors into :class:`CliError` (one line, exit 2)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        """Build the parser; options are never abbreviated."""
+        kwargs.setdefault('allow_abbrev', False)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> NoReturn:
+        """Raise instead of printing the usage and exiting."""
+        raise CliError(message)
+
+
+# -- systems ------------------------------------------------------------------------------
+
+def config_dirs() -> List[Path]:
+    """Return where embedded configurations are looked up, in order."""
+    dirs = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        dirs.append(Path(get_package_share_directory(PACKAGE)) / 'config')
+    except Exception:  # noqa: B902 - not installed, no ament index: use the source tree
+        pass
+    dirs.append(Path(__file__).resolve().parent.parent / 'config')
+    return [d for d in dirs if d.is_dir()]
+
+
+def embedded_configs() -> Dict[str, Path]:
+    """Return the embedded configuration names and their files (first found wins)."""
+    found: Dict[str, Path] = {}
+    for directory in config_dirs():
+        for path in sorted(directory.glob('*.yaml')):
+            found.setdefault(path.stem, path)
+    return found
+
+
+def resolve_system(spec: str) -> Path:
+    """Return the YAML file of ``spec``: a path, or the name of an embedded config."""
+    path = Path(spec)
+    if path.exists():
+        return path
+    configs = embedded_configs()
+    if spec in configs:
+        return configs[spec]
+    if os.sep in spec or (os.altsep and os.altsep in spec) or path.suffix:
+        raise CliError(f'cannot read {spec!r}: no such file')
+    names = ', '.join(sorted(configs)) or 'none found'
+    raise CliError(f'cannot read {spec!r}: no such file, and not an embedded config '
+                   f'({names})')
+
+
+def load(spec: str):
+    """Load and validate the system ``spec`` (file or embedded name)."""
+    from .core.description import read_document, system_from_document
+    path = resolve_system(spec)
+    document = read_document(path)
+    return system_from_document(document, source=str(path))
+
+
+# -- numbers -----------------------------------------------------------------------------
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def join_number_lists(argv: Sequence[str]) -> List[str]:
+    """
+    Return ``argv`` with the words after a number-list option joined: ``--q=a,b,c``.
+
+    argparse takes ``-1e-3`` for an option; here every word that parses as a number, or
+    does not start with ``-``, belongs to the list.
+    """
+    out: List[str] = []
+    k = 0
+    while k < len(argv):
+        word = argv[k]
+        if word == '--':
+            out.extend(argv[k:])
+            break
+        if word in NUMBER_LIST_OPTIONS:
+            values = []
+            k += 1
+            while k < len(argv) and argv[k] != '--' and (
+                    not argv[k].startswith('-') or _is_number(argv[k])):
+                values.append(argv[k])
+                k += 1
+            out.append(f'{word}={",".join(values)}' if values else word)
+            continue
+        out.append(word)
+        k += 1
+    return out
+
+
+def parse_numbers(words: Optional[Sequence[str]], option: str) -> Optional[List[float]]:
+    """Return the finite numbers of ``words`` (each may hold comma-separated values)."""
+    if words is None:
+        return None
+    values = []
+    for word in words:
+        for item in word.split(','):
+            item = item.strip()
+            try:
+                value = float(item)
+            except ValueError:
+                raise CliError(f'{option}: {item!r} is not a number') from None
+            if not math.isfinite(value):
+                raise CliError(f'{option}: {item!r} is not a finite number')
+            values.append(value)
+    return values
+
+
+def state_vector(words: Optional[Sequence[str]], option: str,
+                 coordinates: Sequence[str]) -> np.ndarray:
+    """Return the state given after ``option``, zeros if omitted; check its length."""
+    values = parse_numbers(words, option)
+    n = len(coordinates)
+    if values is None:
+        return np.zeros(n)
+    if len(values) != n:
+        raise CliError(f'{option}: expected {n} values, one per coordinate '
+                       f'({", ".join(coordinates)}), got {len(values)}')
+    return np.asarray(values, dtype=float)
+
+
+def parse_settings(items: Optional[Sequence[Sequence[str]]],
+                   parameters: Mapping[str, float]) -> Dict[str, float]:
+    """Return the ``NAME=VALUE`` overrides; names must be parameters of the system."""
+    values: Dict[str, float] = {}
+    for group in items or ():
+        for item in group:
+            name, sep, text = item.partition('=')
+            name, text = name.strip(), text.strip()
+            if not sep or not name or not text:
+                raise CliError(f'--set: expected NAME=VALUE, got {item!r}')
+            if name not in parameters:
+                known = ', '.join(sorted(parameters)) or 'none'
+                raise CliError(f'--set: unknown parameter {name!r} (parameters: {known})')
+            try:
+                value = float(text)
+            except ValueError:
+                raise CliError(f'--set: {name}={text!r} is not a number') from None
+            if not math.isfinite(value):
+                raise CliError(f'--set: {name}={text!r} is not a finite number')
+            values[name] = value
+    return values
+
+
+def _finite(document: object, where: str = 'result') -> None:
+    """Raise :class:`CliError` if any number in ``document`` is not finite."""
+    if isinstance(document, dict):
+        for key, value in document.items():
+            _finite(value, f'{where}.{key}' if where != 'result' else key)
+    elif isinstance(document, list):
+        for value in document:
+            _finite(value, where)
+    elif isinstance(document, float) and not math.isfinite(document):
+        raise CliError(f'{where} is not finite at this state (check the state and the '
+                       'parameters)')
+
+
+def _matrix(value: np.ndarray) -> List:
+    return np.asarray(value, dtype=float).tolist()
+
+
+# -- commands ----------------------------------------------------------------------------
+
+def command_eval(args: argparse.Namespace) -> int:
+    """Evaluate every term at one state and print one JSON object."""
+    from .core.evaluate import available_backends
+    from .core.pipeline import build_model
+    system = load(args.system)
+    overrides = parse_settings(args.set, system.parameters)
+    gravity = parse_numbers(args.gravity, '--gravity')
+    if gravity is not None and len(gravity) != 3:
+        raise CliError(f'--gravity: expected 3 values (gx gy gz), got {len(gravity)}')
+    coordinates = system.coordinate_names
+    q = state_vector(args.q, '--q', coordinates)
+    qd = state_vector(args.qd, '--qd', coordinates)
+    qdd = state_vector(args.qdd, '--qdd', coordinates)
+    cache_dir = None if args.no_cache else (args.cache_dir or _default_cache_dir())
+    backend = args.backend
+    if backend == 'auto' and cache_dir is None:
+        # compiling C pays off only when the library is kept for the next call
+        backend = next((b for b in available_backends() if b != 'c'), 'auto')
+    try:
+        model = build_model(system, method=args.method, cache_dir=cache_dir, backend=backend)
+    except (ValueError, OSError, RuntimeError) as error:
+        raise CliError(f'cannot build the numeric model (backend {backend}): {error}') \
+            from None
+    model.set_values(overrides, gravity)
+    M, G = model.mass_and_gravity(q)
+    C = model.coriolis_matrix(q, qd)
+    K = model.stiffness_matrix()
+    forces = M @ qdd + C @ qd + K @ q + G
+    kinetic, gravity_potential, elastic_potential = model.energies(q, qd)
+    blocks = model.blocks(q)
+    document = {
+        'system': system.name,
+        'method': args.method,
+        'backend': model.backend,
+        'cache': getattr(model, 'cache_status', 'disabled'),
+        'coordinates': list(model.coordinates),
+        'actuated': list(model.actuated),
+        'q': _matrix(q), 'qd': _matrix(qd), 'qdd': _matrix(qdd),
+        'gravity': _matrix(model.gravity),
+        'parameters': {k: float(v) for k, v in sorted(model.values.items())},
+        'M': _matrix(M), 'C': _matrix(C), 'G': _matrix(G), 'K': _matrix(K),
+        'B': _matrix(model.input_matrix()),
+        'blocks': {name: _matrix(blocks[name]) for name in ('M_L', 'M_LS', 'M_cp', 'M_S')},
+        'generalized_forces': _matrix(forces),
+        'kinetic_energy': kinetic,
+        'potential_energy': gravity_potential + elastic_potential,
+        'gravity_potential_energy': gravity_potential,
+        'elastic_potential_energy': elastic_potential,
+    }
+    _finite(document)
+    indent = args.indent if args.indent is not None and args.indent >= 0 else None
+    sys.stdout.write(json.dumps(document, indent=indent, allow_nan=False) + '\n')
+    return 0
+
+
+def command_derive(args: argparse.Namespace) -> int:
+    """Print the closed-form terms."""
+    from .core.pipeline import derive
+    from .core.printing import closed_form, format_closed_form, term_names
+    try:
+        names = term_names(args.terms)
+    except ValueError as error:
+        raise CliError(f'--terms: {error}') from None
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise CliError(f'--timeout: must be a positive number of seconds, got {args.timeout:g}')
+    system = load(args.system)
+    model = derive(system, args.method)
+    form = closed_form(model, names, args.simplify, args.timeout)
+    try:
+        text = format_closed_form(form, args.format)
+    except ValueError as error:
+        raise CliError(str(error)) from None
+    if args.output:
+        try:
+            with open(args.output, 'w', encoding='utf-8') as stream:
+                stream.write(text)
+        except OSError as error:
+            raise CliError(f'--output: cannot write {args.output!r}: '
+                           f'{error.strerror or error}') from None
+    else:
+        sys.stdout.write(text)
+    if form.fallbacks:
+        print(f'{PROG}: note: {len(form.fallbacks)} entr'
+              f'{"y was" if len(form.fallbacks) == 1 else "ies were"} kept less simplified '
+              f'than --simplify {args.simplify} (listed in the output)', file=sys.stderr)
+    return 0
+
+
+def _number_text(value) -> str:
+    from .core.printing import _number_or_text
+    shown = _number_or_text(value)
+    return repr(shown) if isinstance(shown, float) else str(shown)
+
+
+def system_info(system) -> Dict[str, object]:
+    """Return the description of ``system`` shown by ``serialdyn info``."""
+    from .core.modes import beam_constants
+    from .core.printing import describe_constant
+    coordinates = []
+    for arm_key, arm in (('large_arm', system.large_arm), ('small_arm', system.small_arm)):
+        for joint in arm.joints:
+            coordinates.append({'name': joint.name, 'arm': arm.name, 'kind':
+                                f'{joint.type} joint', 'link': joint.link.name})
+        for joint in arm.joints:
+            for mode in joint.link.coordinate_names:
+                coordinates.append({'name': mode, 'arm': arm.name, 'kind': 'modal coordinate',
+                                    'link': joint.link.name})
+    actuated = list(system.large_arm.joint_names + system.small_arm.joint_names)
+    values = {}
+    for arm in (system.large_arm, system.small_arm):
+        for joint in arm.joints:
+            if joint.link.is_flexible:
+                values.update(beam_constants(joint.link).values)
+    constants = {}
+    for symbol, value in sorted(values.items(), key=lambda kv: str(kv[0])):
+        constants[str(symbol)] = {'value': _number_text(value),
+                                  'meaning': describe_constant(str(symbol))}
+    return {
+        'system': system.name,
+        'source': system.source,
+        'large_arm': system.large_arm.name,
+        'small_arm': system.small_arm.name,
+        'coordinates': coordinates,
+        'actuated': actuated,
+        'gravity': [str(g) for g in system.gravity],
+        'parameters': {k: float(v) for k, v in sorted(system.parameters.items())},
+        'constants': constants,
+    }
+
+
+def command_info(args: argparse.Namespace) -> int:
+    """Print the coordinates, actuated joints, parameters and beam constants."""
+    info = system_info(load(args.system))
+    if args.format == 'json':
+        sys.stdout.write(json.dumps(info, indent=1) + '\n')
+        return 0
+    lines = [f'system: {info["system"]} ({info["source"]})',
+             f'large arm: {info["large_arm"]}, small arm: {info["small_arm"]}',
+             f'coordinates ({len(info["coordinates"])}, in model order):']
+    width = max(len(c['name']) for c in info['coordinates'])
+    for k, c in enumerate(info['coordinates'], start=1):
+        lines.append(f'  q{k:<3d}{c["name"]:<{width}}  {c["kind"]} of {c["arm"]} '
+                     f'(link {c["link"]})')
+    lines.append(f'actuated joints ({len(info["actuated"])}, the columns of B): '
+                 + ', '.join(info['actuated']))
+    lines.append(f'gravity: [{", ".join(info["gravity"])}]')
+    lines.append(f'parameters ({len(info["parameters"])}):')
+    width = max((len(k) for k in info['parameters']), default=0)
+    for name, value in info['parameters'].items():
+        lines.append(f'  {name:<{width}} = {value!r}')
+    if info['constants']:
+        lines.append(f'beam constants ({len(info["constants"])}):')
+        width = max(len(k) for k in info['constants'])
+        for name, entry in info['constants'].items():
+            lines.append(f'  {name:<{width}} = {entry["value"]}  ({entry["meaning"]})')
+    else:
+        lines.append('beam constants: none (no flexible links)')
+    sys.stdout.write('\n'.join(lines) + '\n')
+    return 0
+
+
+def measure_derivation(system, repeat: int = DEFAULT_REPEAT) -> Dict[str, Dict[str, float]]:
+    """Return the best wall times (s) of deriving M and G, then C, by both routes."""
+    from .core.pipeline import derive, METHODS
+    result: Dict[str, Dict[str, float]] = {}
+    for method in METHODS:
+        best_mg = best_c = best_total = math.inf
+        for _ in range(repeat):
+            start = time.perf_counter()
+            model = derive(system, method)
+            middle = time.perf_counter()
+            model.coriolis()
+            end = time.perf_counter()
+            best_mg = min(best_mg, middle - start)
+            best_c = min(best_c, end - middle)
+            best_total = min(best_total, end - start)
+        result[method] = {'M_G': best_mg, 'C': best_c, 'total': best_total}
+    return result
+
+
+def command_time(args: argparse.Namespace) -> int:
+    """Print the derivation times of the composed and direct routes."""
+    import symengine
+    if args.repeat < 1:
+        raise CliError(f'--repeat: must be at least 1, got {args.repeat}')
+    system = load(args.system)
+    times = measure_derivation(system, args.repeat)
+    environment = (f'Python {platform.python_version()}, symengine {symengine.__version__}, '
+                   f'{platform.system()} {platform.machine()}')
+    if args.format == 'json':
+        document = {'system': system.name, 'coordinates': len(system.coordinate_names),
+                    'repeat': args.repeat, 'environment': environment, 'seconds': times}
+        sys.stdout.write(json.dumps(document, indent=1) + '\n')
+        return 0
+    composed, direct = times['composed'], times['direct']
+    ratio = composed['total'] / direct['total'] if direct['total'] > 0 else math.inf
+    lines = [f'derivation time of {system.name} ({len(system.coordinate_names)} coordinates): '
+             f'best of {args.repeat} runs, wall clock',
+             environment, '',
+             f'{"route":<10}{"derive [s]":>12}{"C [s]":>10}{"M, G and C [s]":>17}']
+    for method in ('composed', 'direct'):
+        row = times[method]
+        lines.append(f'{method:<10}{row["M_G"]:>12.3f}{row["C"]:>10.3f}{row["total"]:>17.3f}')
+    lines += ['', f'M, G and C: composed / direct = {ratio:.2f}',
+              'derive returns M, G, K and B; the composed route also builds the Coriolis',
+              'parts of C there, the direct route builds C from M afterwards.']
+    sys.stdout.write('\n'.join(lines) + '\n')
+    return 0
+
+
+def _default_cache_dir() -> Optional[str]:
+    """Return the default model cache directory, or None without the cache module."""
+    cache = _optional_module(f'{PACKAGE}.core.cache')
+    return cache.default_cache_dir() if cache is not None else None
+
+
+def _optional_module(name: str):
+    """Return the module ``name``, or None if it does not exist."""
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as error:
+        if error.name and (name == error.name or name.startswith(error.name + '.')):
+            return None
+        raise
+
+
+def command_cache(args: argparse.Namespace) -> int:
+    """List or clear the model cache."""
+    cache = _optional_module(f'{PACKAGE}.core.cache')
+    if cache is None:
+        raise CliError('the model cache is not available in this installation '
+                       f'({PACKAGE}.core.cache is missing)')
+    action = getattr(cache, f'cli_{args.action}', None)
+    if action is None:
+        raise CliError(f'cache {args.action}: not supported by {PACKAGE}.core.cache')
+    try:
+        return int(action(args.cache_dir) or 0)
+    except OSError as error:
+        raise CliError(f'cache {args.action}: {error.strerror or error}') from None
+
+
+def run_bench(argv: Sequence[str]) -> int:
+    """Run the benchmarks of the source tree's ``bench`` package with ``argv``."""
+    bench = _optional_module('bench.run')
+    root = Path(__file__).resolve().parent.parent
+    if bench is None and (root / 'bench' / 'run.py').is_file():
+        sys.path.insert(0, str(root))
+        bench = _optional_module('bench.run')
+    if bench is None or not hasattr(bench, 'main'):
+        raise CliError('the benchmarks are not available in this installation (run from the '
+                       'source tree, where bench/ provides them)')
+    return int(bench.main(list(argv)) or 0)
+
+
+# -- parser ------------------------------------------------------------------------------
+
+def _add_system(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('system', metavar='SYSTEM',
+                        help='system description (YAML file) or embedded config name '
+                             '(mobile_manipulator, macro_micro)')
+
+
+def _add_method(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--method', choices=('composed', 'direct'), default='composed',
+                        help="derivation route: the paper's composition (default) or the "
+                             'whole chain at once')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of the ``serialdyn`` command."""
+    parser = _Parser(prog=PROG, description='Coupled dynamics of a small arm on a large arm: '
+                                            'M qdd + C qd + K q + G = B tau.')
+    commands = parser.add_subparsers(dest='command', metavar='COMMAND', parser_class=_Parser)
+    commands.required = True
+    cache_default = os.environ.get('SERIALDYN_CACHE_DIR') or None
+
+    p = commands.add_parser('eval', help='evaluate M, C, G, K, B and the forces at a state '
+                                         '(JSON)')
+    _add_system(p)
+    p.add_argument('--q', nargs='+', metavar='V', required=True,
+                   help='coordinates, in model order (see serialdyn info)')
+    p.add_argument('--qd', nargs='+', metavar='V', help='velocities (default zeros)')
+    p.add_argument('--qdd', nargs='+', metavar='V', help='accelerations (default zeros)')
+    p.add_argument('--set', nargs='+', action='append', metavar='NAME=VALUE',
+                   help='override parameter values')
+    p.add_argument('--gravity', nargs='+', metavar='G',
+                   help="gravity vector gx gy gz in the world frame (default: the system's)")
+    _add_method(p)
+    p.add_argument('--backend', choices=('auto', 'c', 'llvm', 'lambda'), default='auto',
+                   help='numeric backend (default auto: compiled C when the cache is used, '
+                        'else the fastest JIT)')
+    p.add_argument('--cache-dir', default=cache_default,
+                   help='model cache directory (default $SERIALDYN_CACHE_DIR, else the '
+                        'user cache directory)')
+    p.add_argument('--no-cache', action='store_true', help='do not use the model cache')
+    p.add_argument('--indent', type=int, default=None, help='indent the JSON output')
+    p.set_defaults(handler=command_eval)
+
+    p = commands.add_parser('derive', help='print the closed-form terms')
+    _add_system(p)
+    p.add_argument('--terms', default='M_cp,M_LS,M,C,G,K,B',
+                   help='comma-separated terms among M_cp, M_LS, M_L, M_S, M, C, G, K, B '
+                        '(default: M_cp,M_LS,M,C,G,K,B)')
+    p.add_argument('--format', choices=('text', 'latex', 'python', 'json'), default='text')
+    p.add_argument('--simplify', choices=('none', 'fast', 'full'), default='fast')
+    p.add_argument('--timeout', type=float, default=10.0,
+                   help='time budget per entry in seconds (default 10); an entry over it '
+                        'is kept less simplified')
+    _add_method(p)
+    p.add_argument('--output', '-o', metavar='FILE', help='write to FILE instead of stdout')
+    p.set_defaults(handler=command_derive)
+
+    p = commands.add_parser('info', help='show coordinates, parameters and beam constants')
+    _add_system(p)
+    p.add_argument('--format', choices=('text', 'json'), default='text')
+    p.set_defaults(handler=command_info)
+
+    p = commands.add_parser('time', help='time the composed and direct derivations')
+    _add_system(p)
+    p.add_argument('--repeat', type=int, default=DEFAULT_REPEAT,
+                   help=f'runs per route, the best is shown (default {DEFAULT_REPEAT})')
+    p.add_argument('--format', choices=('text', 'json'), default='text')
+    p.set_defaults(handler=command_time)
+
+    p = commands.add_parser('cache', help='list or clear the model cache')
+    p.add_argument('action', choices=('list', 'clear'))
+    p.add_argument('--cache-dir', default=cache_default,
+                   help='model cache directory (default $SERIALDYN_CACHE_DIR)')
+    p.set_defaults(handler=command_cache)
+
+    commands.add_parser('bench', help='run the benchmarks (source tree only; the '
+                                      'arguments go to python -m bench.run)', add_help=False)
+    return parser
+
+
+def _one_line(message: str) -> str:
+    return ' '.join(str(message).split())
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); return the exit status."""
+    from .core.description import DescriptionError
+    words = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    try:
+        if words[:1] == ['bench']:
+            return run_bench(words[1:])
+        args = parser.parse_args(join_number_lists(words))
+        return args.handler(args)
+    except SystemExit as stop:  # --help
+        return stop.code if isinstance(stop.code, int) else 0
+    except (CliError, DescriptionError) as error:
+        print(f'{PROG}: error: {_one_line(error)}', file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        try:
+            sys.stdout.close()
+        except OSError:
+            pass
+        return 0
+    except KeyboardInterrupt:
+        print(f'{PROG}: interrupted', file=sys.stderr)
+        return 130
