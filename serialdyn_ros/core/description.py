@@ -268,6 +268,8 @@ def system_from_document(doc: Mapping[Any, Any], source: Optional[str] = None) -
     if not isinstance(doc, Mapping):
         raise DescriptionError('', 'a system description must be a mapping, '
                                    f'got {_describe(doc)}')
+    from .urdf import expand_urdf_arms  # lazy: urdf.py imports this module
+    doc = expand_urdf_arms(doc, os.path.dirname(os.path.abspath(source)) if source else None)
     _check_keys(doc, _SYSTEM_KEYS, '')
     name = _text(doc.get('name', 'system'), 'name')
     parameters = _parameters(doc.get('parameters'), 'parameters')
