@@ -22,6 +22,7 @@ setup(
     install_requires=['setuptools'],
     extras_require={
         'test': ['pytest', 'hypothesis', 'pin', 'example-robot-data'],
+        'plot': ['matplotlib'],
     },
     zip_safe=True,
     maintainer='serialdyn developers',

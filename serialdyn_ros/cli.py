@@ -15,6 +15,9 @@ Command                         Output
                                 python or json), see :mod:`serialdyn_ros.core.printing`
 ``serialdyn info SYSTEM``       coordinates, actuated joints, parameters, beam constants
 ``serialdyn time SYSTEM``       derivation times of the composed and direct routes
+``serialdyn plot SYSTEM``       a PNG: heat map of M with its blocks (``--what inertia``), or
+                                a run's joint tracking (``--what tracking --input RUN.json``),
+                                see :mod:`serialdyn_ros.core.plotting` (needs matplotlib)
 ``serialdyn cache list|clear``  the model cache (:mod:`serialdyn_ros.core.cache`)
 ``serialdyn bench ...``         the benchmarks (``python -m bench.run ...``, source tree only)
 ==============================  ==============================================================
@@ -433,6 +436,70 @@ def command_time(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot_output(args: argparse.Namespace, system_name: str) -> Path:
+    """Return the PNG file to write: ``--output``, or ``<system>-<what>.png`` here."""
+    output = Path(args.output) if args.output else Path(f'{system_name}-{args.what}.png')
+    if output.suffix.lower() != '.png':
+        raise CliError(f'--output: {str(output)!r} must end in .png (the plot is a PNG image)')
+    if output.is_dir():
+        raise CliError(f'--output: {str(output)!r} is a directory')
+    return output
+
+
+def command_plot(args: argparse.Namespace) -> int:
+    """Draw the mass matrix or a run's tracking as a PNG; print the file written."""
+    from .core import plotting
+    try:
+        plotting.require_matplotlib()
+    except plotting.PlottingUnavailable as error:
+        raise CliError(str(error)) from None
+    system = load(args.system)
+    output = _plot_output(args, system.name)
+    if args.what == 'tracking':
+        for option, given in (('--q', args.q), ('--set', args.set)):
+            if given is not None:
+                raise CliError(f'{option}: applies to --what inertia only')
+        if not args.input:
+            raise CliError('--what tracking needs --input RUN.json (a tracking record)')
+        try:
+            record = plotting.read_tracking_record(args.input)
+        except plotting.TrackingRecordError as error:
+            raise CliError(f'--input {args.input!r}: {error}') from None
+        except OSError as error:
+            raise CliError(f'--input: cannot read {args.input!r}: '
+                           f'{error.strerror or error}') from None
+        joints = list(system.large_arm.joint_names + system.small_arm.joint_names)
+        unknown = [name for name in record.joints if name not in joints]
+        if unknown:
+            raise CliError(f'--input {args.input!r}: joint(s) {", ".join(unknown)} are not '
+                           f'joints of {system.name} ({", ".join(joints)})')
+        figure = plotting.tracking_figure(
+            record,
+            title=record.title or f'{system.name}: joint tracking ({Path(args.input).name})')
+    else:
+        if args.input:
+            raise CliError('--input: applies to --what tracking only')
+        from .core.evaluate import available_backends
+        from .core.pipeline import build_model
+        overrides = parse_settings(args.set, system.parameters)
+        q = state_vector(args.q, '--q', system.coordinate_names)
+        # no cache here: the fastest JIT beats compiling C for one evaluation
+        backend = next((b for b in available_backends() if b != 'c'), 'auto')
+        try:
+            model = build_model(system, method=args.method, backend=backend)
+            model.set_values(overrides)
+            figure = plotting.inertia_figure(model, q)
+        except (ValueError, OSError, RuntimeError) as error:
+            raise CliError(f'cannot evaluate M (backend {backend}): {error}') from None
+    try:
+        plotting.save_figure(figure, output)
+    except OSError as error:
+        raise CliError(f'--output: cannot write {str(output)!r}: '
+                       f'{error.strerror or error}') from None
+    sys.stdout.write(f'{output}\n')
+    return 0
+
+
 def _default_cache_dir() -> Optional[str]:
     """Return the default model cache directory, or None without the cache module."""
     cache = _optional_module(f'{PACKAGE}.core.cache')
@@ -546,6 +613,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f'runs per route, the best is shown (default {DEFAULT_REPEAT})')
     p.add_argument('--format', choices=('text', 'json'), default='text')
     p.set_defaults(handler=command_time)
+
+    p = commands.add_parser('plot', help="draw M and its blocks, or a run's tracking, as a "
+                                         'PNG (needs matplotlib)')
+    _add_system(p)
+    p.add_argument('--what', choices=('inertia', 'tracking'), default='inertia',
+                   help='inertia (default): heat map of M at the state with its blocks; '
+                        'tracking: desired vs measured joints of a run (--input)')
+    p.add_argument('--q', nargs='+', metavar='V',
+                   help='coordinates, in model order (default zeros; inertia only)')
+    p.add_argument('--set', nargs='+', action='append', metavar='NAME=VALUE',
+                   help='override parameter values (inertia only)')
+    _add_method(p)
+    p.add_argument('--input', metavar='RUN.json',
+                   help='tracking record (JSON, see serialdyn_ros.core.plotting)')
+    p.add_argument('--output', '-o', metavar='FILE.png',
+                   help='PNG file to write (default SYSTEM-WHAT.png here)')
+    p.set_defaults(handler=command_plot)
 
     p = commands.add_parser('cache', help='list or clear the model cache')
     p.add_argument('action', choices=('list', 'clear'))
