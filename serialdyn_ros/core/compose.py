@@ -53,7 +53,7 @@ from typing import Optional, Sequence, Tuple
 import symengine as se
 
 from .arm import ArmModel, derive_arm, first_moment, GRAVITY
-from .description import System
+from .description import FlexibleLink, System
 from .model import SystemModel
 from .symbolic import block_diagonal, christoffel, is_zero_matrix, reduce_matrix
 
@@ -135,8 +135,13 @@ def compose_models(system: System, large: ArmModel, small: ArmModel,
         for j in range(nS):
             M_cp[k, j] = _vdot(o_k[k], RP[:, j]) + _trace_product(R_k[k], V_j[j])
 
-    D = reduce_matrix(R_m.T * R_m - se.eye(3))
+    # R_m is a product of rotations (orthonormal by construction) unless a large-arm beam
+    # rotates its tip frame by the linearised 1 + [theta]x; only then can D be non-zero.
+    # Reducing it anyway would leave float round-off terms of decimal origin angles.
     delta = se.zeros(nS, nS)
+    tip_rotation = any(isinstance(j.link, FlexibleLink) and j.link.tip_rotation
+                       for j in system.large_arm.joints)
+    D = reduce_matrix(R_m.T * R_m - se.eye(3)) if tip_rotation else se.zeros(3, 3)
     if not is_zero_matrix(D):
         qv = se.Matrix(list(small.q))
         for body in small.bodies:
