@@ -1,0 +1,1 @@
+"""Benchmarks of serialdyn_ros (run from the source tree; see docs/BENCHMARKS.md)."""

@@ -1,0 +1,450 @@
+r"""
+Keep compiled models on disk, keyed by a content hash, and load them back only after checks.
+
+An entry is a directory ``<cache_dir>/<key>/`` holding the generated C source
+(``model.c``), the shared library compiled from it (``model.so``) and ``manifest.json``
+(what the library computes: coordinates, parameters, array layout, and the SHA-256 of both
+files).  The key is
+
+.. math::
+
+    \mathrm{key} = \mathrm{SHA256}(\text{description}, \text{method}, \text{backend},
+                   \text{code version}, \text{compiler})
+
+where the description is the parsed :class:`~serialdyn_ros.core.description.System` written
+canonically (so comments, key order and the file's path do not matter) and the code
+version hashes the sources of :mod:`serialdyn_ros.core` and the symengine version.
+
+Nothing read from the cache is evaluated as code or expression text: the manifest is JSON
+whose fields are type-checked, and the library is loaded (ctypes) only when the cache
+directory, the entry and its files are owned by this user, not writable by others, not
+symbolic links, and the library's bytes hash to the manifest's value.  The verified bytes
+are copied to a private temporary file which is what gets loaded, so the checked and the
+loaded file are the same.  Any failed check means a miss: the entry is ignored and rebuilt
+(a foreign-owned entry is never touched).
+
+====================  ============================================================
+Name                  Meaning
+====================  ============================================================
+``cache_dir``         root directory (mode 0700), default :func:`default_cache_dir`
+``key``               64 hex digits, the entry's directory name
+``status``            ``hit``, ``stored``, ``rebuilt``, ``unwritable``, ``untrusted``
+====================  ============================================================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import hashlib
+import json
+import os
+import platform
+import shutil
+import stat
+import tempfile
+from typing import Any, Dict, List, Mapping, Optional, Tuple
+
+import symengine as se
+
+from . import codegen
+
+FORMAT = 'serialdyn_ros-model-cache-1'
+MANIFEST = 'manifest.json'
+SOURCE = 'model.c'
+LIBRARY = 'model.so'
+MAX_MANIFEST_BYTES = 1 << 20
+MAX_LIBRARY_BYTES = 256 << 20
+MAX_SOURCE_BYTES = 256 << 20
+_CORE_DIR = os.path.dirname(os.path.abspath(__file__))
+# The modules whose code decides what a compiled model computes (the description itself is
+# part of the key through its canonical form).
+CODE_FILES = ('arm.py', 'compose.py', 'direct.py', 'kinematics.py', 'modes.py', 'model.py',
+              'symbolic.py', 'expressions.py', 'codegen.py', 'evaluate.py')
+
+
+class CacheError(RuntimeError):
+    """Raise when a cache directory cannot be used."""
+
+
+def default_cache_dir() -> str:
+    """Return ``$XDG_CACHE_HOME/serialdyn_ros`` (``~/.cache/serialdyn_ros`` by default)."""
+    base = os.environ.get('XDG_CACHE_HOME', '')
+    if not base or not os.path.isabs(base):
+        base = os.path.join(os.path.expanduser('~'), '.cache')
+    return os.path.join(base, 'serialdyn_ros')
+
+
+# -- keys ---------------------------------------------------------------------------------------
+def _canonical(value: Any) -> Any:
+    """Return a JSON-ready canonical form of a description object."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        out = {'__type__': type(value).__name__}
+        for f in dataclasses.fields(value):
+            if f.name == 'source':
+                continue
+            out[f.name] = _canonical(getattr(value, f.name))
+        return out
+    if isinstance(value, se.Basic):
+        return {'__expr__': str(value), '__kind__': type(value).__name__}
+    if isinstance(value, Mapping):
+        return {str(k): _canonical(v) for k, v in sorted(value.items(), key=lambda i: str(i[0]))}
+    if isinstance(value, (list, tuple)):
+        return [_canonical(v) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, int):
+        return {'__int__': str(value)}
+    if isinstance(value, float):
+        return {'__float__': repr(value)}
+    return {'__repr__': type(value).__name__ + ':' + repr(value)}
+
+
+def description_fingerprint(system) -> str:
+    """Return the SHA-256 of the canonical form of a system description."""
+    text = json.dumps(_canonical(system), sort_keys=True, separators=(',', ':'))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+_CODE_VERSION: Optional[str] = None
+
+
+def code_version() -> str:
+    """Return a hash of the deriving sources, the code generator's flags, symengine, the CPU."""
+    global _CODE_VERSION
+    if _CODE_VERSION is None:
+        digest = hashlib.sha256()
+        for name in CODE_FILES:
+            if os.path.exists(os.path.join(_CORE_DIR, name)):
+                digest.update(name.encode() + b'\0')
+                with open(os.path.join(_CORE_DIR, name), 'rb') as handle:
+                    digest.update(handle.read())
+        digest.update(f'{codegen.CODEGEN_VERSION}|{codegen.COMPILE_FLAGS}|'
+                      f'{codegen.TUNING_FLAGS}|{se.__version__}|{platform.machine()}|'
+                      f'{_cpu_flags()}'.encode())
+        _CODE_VERSION = digest.hexdigest()
+    return _CODE_VERSION
+
+
+def _cpu_flags() -> str:
+    """Return the CPU's feature flags (``-march=native`` code depends on them)."""
+    try:
+        with open('/proc/cpuinfo', encoding='utf-8') as handle:
+            for line in handle:
+                if line.startswith('flags'):
+                    return hashlib.sha256(line.encode()).hexdigest()[:16]
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def compiler_identity(compiler: Optional[str] = None) -> str:
+    """Return the compiler's resolved path, size and mtime (a cheap identity)."""
+    path = compiler or codegen.find_compiler()
+    if path is None:
+        return 'none'
+    real = os.path.realpath(path)
+    try:
+        info = os.stat(real)
+    except OSError:
+        return real
+    return f'{real}|{info.st_size}|{int(info.st_mtime)}'
+
+
+def cache_key(system, method: str, backend: str) -> str:
+    """Return the key of a compiled model of ``system`` by ``method`` for ``backend``."""
+    parts = [FORMAT, description_fingerprint(system), method, backend, code_version(),
+             compiler_identity()]
+    return hashlib.sha256('\n'.join(parts).encode()).hexdigest()
+
+
+# -- trust checks -------------------------------------------------------------------------------
+def _private(st: os.stat_result, kind: str) -> Optional[str]:
+    """Return why a stat result is not a private file/dir of ours, or None if it is."""
+    if kind == 'dir' and not stat.S_ISDIR(st.st_mode):
+        return 'not a directory'
+    if kind == 'file' and not stat.S_ISREG(st.st_mode):
+        return 'not a regular file'
+    if st.st_uid != os.geteuid():
+        return f'owned by uid {st.st_uid}, not {os.geteuid()}'
+    if st.st_mode & 0o022:
+        return f'writable by group or others (mode {stat.S_IMODE(st.st_mode):o})'
+    return None
+
+
+def _check(path: str, kind: str) -> Optional[str]:
+    try:
+        st = os.lstat(path)
+    except OSError as exc:
+        return f'{exc.strerror or exc}'
+    if stat.S_ISLNK(st.st_mode):
+        return 'a symbolic link'
+    return _private(st, kind)
+
+
+def prepare_root(cache_dir: str) -> str:
+    """Create ``cache_dir`` (mode 0700) if needed and return why it is unusable, or ''."""
+    try:
+        os.makedirs(cache_dir, mode=0o700, exist_ok=True)
+    except OSError as exc:
+        return f'cannot create {cache_dir}: {exc.strerror or exc}'
+    problem = _check(cache_dir, 'dir')
+    if problem:
+        return f'cache directory {cache_dir} is {problem}'
+    try:
+        st = os.lstat(cache_dir)
+        if stat.S_IMODE(st.st_mode) & 0o077:
+            os.chmod(cache_dir, 0o700)
+    except OSError as exc:
+        return f'cannot restrict {cache_dir} to mode 0700: {exc.strerror or exc}'
+    return ''
+
+
+def _read_limited(path: str, limit: int) -> bytes:
+    flags = os.O_RDONLY | getattr(os, 'O_NOFOLLOW', 0)
+    fd = os.open(path, flags)
+    try:
+        st = os.fstat(fd)
+        problem = _private(st, 'file')
+        if problem:
+            raise CacheError(f'{os.path.basename(path)} is {problem}')
+        if st.st_size > limit:
+            raise CacheError(f'{os.path.basename(path)} is larger than {limit} bytes')
+        chunks, total = [], 0
+        while True:
+            chunk = os.read(fd, 1 << 20)
+            if not chunk:
+                break
+            total += len(chunk)
+            if total > limit:
+                raise CacheError(f'{os.path.basename(path)} is larger than {limit} bytes')
+            chunks.append(chunk)
+        return b''.join(chunks)
+    finally:
+        os.close(fd)
+
+
+def _is_hex(text: Any, length: int = 64) -> bool:
+    return (isinstance(text, str) and len(text) == length
+            and all(c in '0123456789abcdef' for c in text))
+
+
+def read_manifest(entry: str) -> Dict[str, Any]:
+    """Return an entry's manifest, checked for form (raise :class:`CacheError` otherwise)."""
+    problem = _check(entry, 'dir')
+    if problem:
+        raise CacheError(f'entry is {problem}')
+    raw = _read_limited(os.path.join(entry, MANIFEST), MAX_MANIFEST_BYTES)
+    try:
+        doc = json.loads(raw.decode('utf-8'))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise CacheError(f'manifest is not valid JSON: {exc}') from None
+    if not isinstance(doc, dict) or doc.get('format') != FORMAT:
+        raise CacheError('manifest has another format')
+    files = doc.get('files')
+    if (not isinstance(files, dict) or not _is_hex(files.get(SOURCE))
+            or not _is_hex(files.get(LIBRARY))):
+        raise CacheError("manifest lacks the files' SHA-256")
+    if not _is_hex(doc.get('key')) or not isinstance(doc.get('info'), dict):
+        raise CacheError('manifest lacks key or info')
+    return doc
+
+
+@dataclasses.dataclass
+class Loaded:
+    """Hold the result of a cache look-up."""
+
+    status: str
+    note: str = ''
+    manifest: Optional[Dict[str, Any]] = None
+    library: Optional[str] = None
+
+
+_PRIVATE_DIR: Optional[str] = None
+
+
+def _private_dir() -> str:
+    global _PRIVATE_DIR
+    if _PRIVATE_DIR is None or not os.path.isdir(_PRIVATE_DIR):
+        import atexit
+        _PRIVATE_DIR = tempfile.mkdtemp(prefix='serialdyn-cache-')
+        atexit.register(shutil.rmtree, _PRIVATE_DIR, ignore_errors=True)
+    return _PRIVATE_DIR
+
+
+def load(cache_dir: str, key: str) -> Loaded:
+    """
+    Look ``key`` up in ``cache_dir``.
+
+    Return ``Loaded('hit', manifest=..., library=<private verified copy>)``, or a miss
+    (``absent``, ``invalid``, ``untrusted``, ``unusable``) whose ``note`` says why.
+    """
+    root_problem = _check(cache_dir, 'dir')
+    if root_problem:
+        if not os.path.lexists(cache_dir):
+            return Loaded('absent', 'no cache directory yet')
+        return Loaded('unusable', f'cache directory {cache_dir} is {root_problem}')
+    entry = os.path.join(cache_dir, key)
+    if not os.path.lexists(entry):
+        return Loaded('absent', 'no entry')
+    try:
+        st = os.lstat(entry)
+        if stat.S_ISLNK(st.st_mode) or st.st_uid != os.geteuid():
+            return Loaded('untrusted', f'entry {entry} is a link or owned by someone else')
+        manifest = read_manifest(entry)
+        if manifest['key'] != key:
+            raise CacheError('manifest key does not match the entry')
+        library = _read_limited(os.path.join(entry, LIBRARY), MAX_LIBRARY_BYTES)
+        if hashlib.sha256(library).hexdigest() != manifest['files'][LIBRARY]:
+            raise CacheError('library does not match its SHA-256')
+        source = _read_limited(os.path.join(entry, SOURCE), MAX_SOURCE_BYTES)
+        if hashlib.sha256(source).hexdigest() != manifest['files'][SOURCE]:
+            raise CacheError('source does not match its SHA-256')
+    except (CacheError, OSError, KeyError) as exc:
+        return Loaded('invalid', f'entry {key[:12]} ignored: {exc}')
+    fd, copy = tempfile.mkstemp(suffix='.so', dir=_private_dir())
+    with os.fdopen(fd, 'wb') as handle:
+        handle.write(library)
+    return Loaded('hit', f'loaded {key[:12]} from {cache_dir}', manifest, copy)
+
+
+def store(cache_dir: str, key: str, source: codegen.GeneratedSource, library: str,
+          meta: Mapping[str, Any]) -> Tuple[str, str]:
+    """
+    Write an entry for ``key`` (replacing an invalid one of ours); return (status, note).
+
+    ``status`` is ``stored``, ``rebuilt`` (an invalid entry was replaced), ``kept`` (another
+    process stored it first) or ``unwritable``/``untrusted`` (nothing written).
+    """
+    problem = prepare_root(cache_dir)
+    if problem:
+        return 'unwritable', problem
+    entry = os.path.join(cache_dir, key)
+    try:
+        with open(library, 'rb') as handle:
+            library_bytes = handle.read()
+        text = source.text.encode()
+        manifest = dict(meta)
+        manifest.update({
+            'format': FORMAT, 'key': key,
+            'created': datetime.datetime.now(datetime.timezone.utc).isoformat(
+                timespec='seconds'),
+            'files': {SOURCE: hashlib.sha256(text).hexdigest(),
+                      LIBRARY: hashlib.sha256(library_bytes).hexdigest()}})
+        tmp = tempfile.mkdtemp(prefix='.tmp-', dir=cache_dir)
+        for name, data, mode in ((SOURCE, text, 0o600), (LIBRARY, library_bytes, 0o700),
+                                 (MANIFEST, json.dumps(manifest, indent=1).encode(), 0o600)):
+            path = os.path.join(tmp, name)
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
+            with os.fdopen(fd, 'wb') as handle:
+                handle.write(data)
+    except OSError as exc:
+        return 'unwritable', f'cannot write to {cache_dir}: {exc.strerror or exc}'
+    status = 'stored'
+    if os.path.lexists(entry):
+        st = os.lstat(entry)
+        if stat.S_ISLNK(st.st_mode) or st.st_uid != os.geteuid():
+            shutil.rmtree(tmp, ignore_errors=True)
+            return 'untrusted', f'entry {entry} is a link or not ours: left alone'
+        trash = tempfile.mkdtemp(prefix='.trash-', dir=cache_dir)
+        try:
+            os.rename(entry, os.path.join(trash, 'old'))
+        except OSError:
+            pass
+        shutil.rmtree(trash, ignore_errors=True)
+        status = 'rebuilt'
+    try:
+        os.rename(tmp, entry)
+    except OSError:
+        shutil.rmtree(tmp, ignore_errors=True)
+        return 'kept', f'entry {key[:12]} was stored by another process'
+    return status, f'stored {key[:12]} in {cache_dir}'
+
+
+# -- listing ------------------------------------------------------------------------------------
+def _size(path: str) -> int:
+    total = 0
+    for name in (MANIFEST, SOURCE, LIBRARY):
+        try:
+            total += os.lstat(os.path.join(path, name)).st_size
+        except OSError:
+            pass
+    return total
+
+
+def list_entries(cache_dir: Optional[str] = None) -> List[Dict[str, Any]]:
+    """
+    Return one dictionary per entry of the cache.
+
+    Keys: key, path, valid, note, bytes, and from the manifest (when readable) system,
+    method, backend, created, coordinates.
+    """
+    root = cache_dir or default_cache_dir()
+    if not os.path.isdir(root):
+        return []
+    out = []
+    for name in sorted(os.listdir(root)):
+        if not _is_hex(name):
+            continue
+        path = os.path.join(root, name)
+        item: Dict[str, Any] = {'key': name, 'path': path, 'bytes': _size(path)}
+        try:
+            doc = read_manifest(path)
+            info = doc['info']
+            item.update({'valid': doc['key'] == name, 'note': '',
+                         'system': str(info.get('name', '')),
+                         'method': str(info.get('method', '')),
+                         'backend': str(doc.get('backend', '')),
+                         'created': str(doc.get('created', '')),
+                         'coordinates': len(info.get('coordinates', []))})
+        except (CacheError, OSError) as exc:
+            item.update({'valid': False, 'note': str(exc)})
+        out.append(item)
+    return out
+
+
+def clear(cache_dir: Optional[str] = None) -> int:
+    """Remove every entry (and leftover temporary directory) of ours; return how many."""
+    root = cache_dir or default_cache_dir()
+    if not os.path.isdir(root) or os.path.islink(root):
+        return 0
+    removed = 0
+    for name in os.listdir(root):
+        path = os.path.join(root, name)
+        if not (_is_hex(name) or name.startswith(('.tmp-', '.trash-'))):
+            continue
+        try:
+            st = os.lstat(path)
+        except OSError:
+            continue
+        if st.st_uid != os.geteuid():
+            continue
+        if stat.S_ISDIR(st.st_mode) and not stat.S_ISLNK(st.st_mode):
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            os.unlink(path)
+        removed += _is_hex(name)
+    return removed
+
+
+# -- command line ---------------------------------------------------------------------------
+def cli_list(cache_dir: Optional[str] = None) -> int:
+    """Print the entries of the cache (``serialdyn cache list``); return the exit code."""
+    root = cache_dir or default_cache_dir()
+    entries = list_entries(root)
+    print(f'cache directory: {root} ({len(entries)} entries)')
+    for item in entries:
+        if item['valid']:
+            print(f"{item['key'][:16]}  {item['system']:<24} {item['method']:<9} "
+                  f"{item['backend']:<4} N={item['coordinates']:<3} {item['bytes']:>9} B  "
+                  f"{item['created']}")
+        else:
+            print(f"{item['key'][:16]}  invalid: {item['note']}")
+    return 0
+
+
+def cli_clear(cache_dir: Optional[str] = None) -> int:
+    """Remove the cache's entries (``serialdyn cache clear``); return the exit code."""
+    root = cache_dir or default_cache_dir()
+    print(f'removed {clear(root)} entries from {root}')
+    return 0

@@ -1,0 +1,713 @@
+r"""
+Generate C for a derived model, compile it with the system compiler and load it (ctypes).
+
+One shared library per model holds every numeric kernel; each is a straight-line function
+of the state and the parameter vector :math:`p`, with common subexpressions eliminated
+(``symengine.cse``) over all of its outputs at once.  The Coriolis matrix is never formed
+symbolically: the kernel evaluates the derivatives of the inertia matrix,
+:math:`D_i = \partial M / \partial q_i` (symmetric, upper triangles only, structural zeros
+dropped), and contracts them with :math:`\dot q` in the generated code,
+
+.. math::
+
+    C_{kj} = \tfrac12 \sum_i \left(D_{i,kj} + D_{j,ki} - D_{k,ij}\right) \dot q_i,
+    \qquad \tau = M \ddot q + C \dot q + K q + G,
+
+which is the Christoffel form of :mod:`serialdyn_ros.core.symbolic` without its expression
+swell.
+
+==========================  ===============  =============================================
+Kernel                      Outputs          Meaning
+==========================  ===============  =============================================
+``sd_prepare(v, p)``        P                parameter values -> p = (v, g, beam constants)
+``sd_constant(p, o)``       N*N + N*n_j      ``K``, ``B``
+``sd_mass_gravity(...)``    N*N + N          ``M``, ``G`` at q
+``sd_terms(...)``           2 N*N + 3 N      ``M``, ``C``, ``G``, ``K q``, ``tau``
+``sd_*_batch(count, ...)``  count x the row  the same for ``count`` states (row-major)
+``sd_blocks(q, p, o)``      sum of blocks    ``M_L``, ``M_LS``, ``M_cp``, ``M_S``
+``sd_energy(q, qd, p, o)``  3                kinetic, gravity and elastic potential
+==========================  ===============  =============================================
+
+The batch kernels evaluate ``SD_W`` states at once with GCC vector types (8 lanes with
+AVX-512, 4 with AVX, else 2; sine and cosine from glibc's vector math library when it links,
+max error 4 ulp instead of 1) and split the states over ``threads`` POSIX threads.  The
+library is compiled with ``-march=native``, so the cache key includes the CPU's flags.
+
+The C text is printed by a whitelisting walk over the expression tree (numbers, the
+arithmetic operators, ``sin``, ``cos``, ``sqrt``, input symbols and CSE temporaries); every
+input symbol is printed as an array element (``q[2]``, ``p[7]``), so no name from a user's
+description ever reaches the C source.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import hashlib
+import math
+import os
+import shutil
+import signal
+import subprocess
+import tempfile
+import time
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+
+import symengine as se
+
+CODEGEN_VERSION = '5'
+COMPILE_FLAGS = ('-O2', '-fPIC', '-fno-math-errno')
+LINK_FLAGS = ('-shared', '-fPIC')
+TUNING_FLAGS = ('-march=native', '-pthread')
+
+HEADER = r"""#include <math.h>
+#include <stddef.h>
+#include <pthread.h>
+
+#if defined(__GNUC__) && !defined(SD_NO_VECTOR)
+#define SD_VECTOR 1
+#if defined(__AVX512F__)
+#define SD_W 8
+#elif defined(__AVX__)
+#define SD_W 4
+#else
+#define SD_W 2
+#endif
+typedef double vd __attribute__((vector_size(SD_W * sizeof(double))));
+#define ZV ((vd){0})
+#if defined(SD_LIBMVEC) && defined(__GLIBC__) && SD_W == 8
+vd _ZGVeN8v_sin(vd);
+vd _ZGVeN8v_cos(vd);
+#define vsin _ZGVeN8v_sin
+#define vcos _ZGVeN8v_cos
+#elif defined(SD_LIBMVEC) && defined(__GLIBC__) && SD_W == 4 && defined(__AVX2__)
+vd _ZGVdN4v_sin(vd);
+vd _ZGVdN4v_cos(vd);
+#define vsin _ZGVdN4v_sin
+#define vcos _ZGVdN4v_cos
+#else
+static inline vd vsin(vd x) { vd r; for (int l = 0; l < SD_W; ++l) r[l] = sin(x[l]); return r; }
+static inline vd vcos(vd x) { vd r; for (int l = 0; l < SD_W; ++l) r[l] = cos(x[l]); return r; }
+#endif
+static inline vd vsqrt(vd x) { vd r; for (int l = 0; l < SD_W; ++l) r[l] = sqrt(x[l]); return r; }
+static inline vd vpow(vd x, vd y)
+{
+    vd r;
+    for (int l = 0; l < SD_W; ++l) r[l] = pow(x[l], y[l]);
+    return r;
+}
+#else
+#define SD_VECTOR 0
+#define SD_W 1
+#endif
+
+/* SD_PART 1: the per-state kernels and drivers; 2: the SIMD batch kernel; 0: both. */
+#ifndef SD_PART
+#define SD_PART 0
+#endif
+#define SD_PART1 (SD_PART == 0 || SD_PART == 1)
+#define SD_PART2 (SD_PART == 0 || SD_PART == 2)
+
+typedef struct {
+    long begin, end;
+    const double *q, *qd, *qdd, *p;
+    double *M, *C, *G, *Kq, *tau;
+} sd_job;
+
+void sd_terms_block(long k, const sd_job *j);
+"""
+
+# Part 2: one block of SD_W states through the SIMD kernel (lanes gathered and scattered).
+BLOCK_TEMPLATE = r"""
+void sd_terms_block(long k, const sd_job *j)
+{
+    vd q[@N@], qd[@N@], qdd[@N@], M[@NN@], C[@NN@], G[@N@], Kq[@N@], tau[@N@];
+    for (int i = 0; i < @N@; ++i)
+        for (int l = 0; l < SD_W; ++l) {
+            q[i][l] = j->q[(k + l) * @N@ + i];
+            qd[i][l] = j->qd[(k + l) * @N@ + i];
+            qdd[i][l] = j->qdd ? j->qdd[(k + l) * @N@ + i] : 0.0;
+        }
+    terms_v(q, qd, j->qdd ? qdd : NULL, j->p, M, C, G, Kq, tau);
+    for (int l = 0; l < SD_W; ++l) {
+        for (int r = 0; r < @NN@; ++r) {
+            j->M[(k + l) * @NN@ + r] = M[r][l];
+            j->C[(k + l) * @NN@ + r] = C[r][l];
+        }
+        for (int r = 0; r < @N@; ++r) {
+            j->G[(k + l) * @N@ + r] = G[r][l];
+            j->Kq[(k + l) * @N@ + r] = Kq[r][l];
+            j->tau[(k + l) * @N@ + r] = tau[r][l];
+        }
+    }
+}
+"""
+
+# The batch drivers: states in blocks of SD_W lanes (SIMD), split over threads.
+BATCH_TEMPLATE = r"""
+void sd_mass_gravity(const double *q, const double *p, double *o)
+{
+    mass_gravity(q, p, o, o + @NN@);
+}
+
+void sd_terms(const double *q, const double *qd, const double *qdd, const double *p,
+              double *o)
+{
+    terms(q, qd, qdd, p, o, o + @NN@, o + 2 * @NN@, o + 2 * @NN@ + @N@,
+          o + 2 * @NN@ + 2 * @N@);
+}
+
+static void terms_range(const sd_job *j)
+{
+    long k = j->begin;
+#if SD_VECTOR
+    for (; k + SD_W <= j->end; k += SD_W)
+        sd_terms_block(k, j);
+#endif
+    for (; k < j->end; ++k)
+        terms(j->q + k * @N@, j->qd + k * @N@, j->qdd ? j->qdd + k * @N@ : NULL, j->p,
+              j->M + k * @NN@, j->C + k * @NN@, j->G + k * @N@, j->Kq + k * @N@,
+              j->tau + k * @N@);
+}
+
+static void mass_gravity_range(const sd_job *j)
+{
+    for (long k = j->begin; k < j->end; ++k)
+        mass_gravity(j->q + k * @N@, j->p, j->M + k * @NN@, j->G + k * @N@);
+}
+
+static void *terms_worker(void *arg) { terms_range((const sd_job *)arg); return NULL; }
+static void *mass_gravity_worker(void *arg)
+{
+    mass_gravity_range((const sd_job *)arg);
+    return NULL;
+}
+
+#define SD_MAX_THREADS 64
+
+/* Run jobs over [0, count) on up to `threads` threads; 0 if all went well. */
+static int run_jobs(long count, int threads, const sd_job *base, void *(*worker)(void *))
+{
+    sd_job jobs[SD_MAX_THREADS];
+    pthread_t ids[SD_MAX_THREADS];
+    int started[SD_MAX_THREADS];
+    if (threads > SD_MAX_THREADS) threads = SD_MAX_THREADS;
+    if (threads < 1 || count < 64 * (long)threads) threads = 1;
+    long chunk = (count + threads - 1) / threads;
+    chunk = (chunk + SD_W - 1) / SD_W * SD_W;
+    for (int t = 0; t < threads; ++t) {
+        jobs[t] = *base;
+        jobs[t].begin = t * chunk < count ? t * chunk : count;
+        jobs[t].end = (t + 1) * chunk < count ? (t + 1) * chunk : count;
+        started[t] = t > 0 && pthread_create(&ids[t], NULL, worker, &jobs[t]) == 0;
+    }
+    worker(&jobs[0]);
+    for (int t = 1; t < threads; ++t) {
+        if (started[t])
+            pthread_join(ids[t], NULL);
+        else
+            worker(&jobs[t]);
+    }
+    return 0;
+}
+
+int sd_terms_batch(long count, int threads, const double *q, const double *qd,
+                   const double *qdd, const double *p, double *M, double *C, double *G,
+                   double *Kq, double *tau)
+{
+    sd_job base = {0, count, q, qd, qdd, p, M, C, G, Kq, tau};
+    return run_jobs(count, threads, &base, terms_worker);
+}
+
+int sd_mass_gravity_batch(long count, int threads, const double *q, const double *p,
+                          double *M, double *G)
+{
+    sd_job base = {0, count, q, NULL, NULL, p, M, NULL, G, NULL, NULL};
+    return run_jobs(count, threads, &base, mass_gravity_worker);
+}
+"""
+COMPILE_TIMEOUT = 120.0
+
+
+class CodegenError(RuntimeError):
+    """Raise when an expression cannot be printed as C or the compiler fails."""
+
+
+# -- printing ---------------------------------------------------------------------------------
+def _number(value: float) -> str:
+    if not math.isfinite(value):
+        raise CodegenError(f'non-finite constant {value!r} in an expression')
+    text = repr(float(value))
+    if 'e' not in text and '.' not in text and 'n' not in text:
+        text += '.0'
+    return f'({text})' if text.startswith('-') else text
+
+
+class Printer:
+    """Print symengine expressions as C, mapping symbols to given C names."""
+
+    def __init__(self, names: Mapping[se.Basic, str], vector: bool = False) -> None:
+        """Use ``names`` (symbol -> C text); ``vector`` prints for the SIMD type ``vd``."""
+        self.names = dict(names)
+        self.prefix = 'v' if vector else ''
+
+    def __call__(self, expr: se.Basic) -> str:
+        """Return the C text of ``expr``."""
+        return self._print(expr)
+
+    def _print(self, e: se.Basic) -> str:
+        if e.is_Symbol:
+            try:
+                return self.names[e]
+            except KeyError:
+                raise CodegenError(f'unbound symbol {e} in an expression') from None
+        if e.is_Number or e.is_number:
+            return self._constant(e)
+        if e.is_Add:
+            return '(' + ' + '.join(self._print(a) for a in e.args) + ')'
+        if e.is_Mul:
+            return self._mul(e)
+        if e.is_Pow:
+            return self._pow(*e.args)
+        name = type(e).__name__
+        if name in ('sin', 'cos') and len(e.args) == 1:
+            return f'{self.prefix}{name}({self._print(e.args[0])})'
+        raise CodegenError(f'cannot print {name} as C: {e}')
+
+    def _constant(self, e: se.Basic) -> str:
+        try:
+            value = complex(e)
+        except (TypeError, ValueError, RuntimeError) as exc:
+            raise CodegenError(f'cannot evaluate the constant {e}') from exc
+        if value.imag != 0:
+            raise CodegenError(f'complex constant {e} in an expression')
+        return _number(value.real)
+
+    def _mul(self, e: se.Basic) -> str:
+        num: List[str] = []
+        den: List[str] = []
+        for a in e.args:
+            if a.is_Pow and a.args[1].is_Number and float(a.args[1]) < 0:
+                den.append(self._pow(a.args[0], -a.args[1]))
+            else:
+                num.append(self._print(a))
+        text = '*'.join(num) if num else '1.0'
+        if den:
+            text = f'{text}/({"*".join(den)})'
+        return f'({text})'
+
+    def _pow(self, base: se.Basic, exponent: se.Basic) -> str:
+        b = self._print(base)
+        if exponent.is_Integer:
+            k = int(exponent)
+            if k == 0:
+                return '1.0'
+            if 0 < k <= 8:
+                return '(' + '*'.join([b] * k) + ')'
+            if -8 <= k < 0:
+                return '(1.0/(' + '*'.join([b] * -k) + '))'
+            return f'{self.prefix}pow({b}, {_number(k)})'
+        if exponent.is_Number:
+            value = float(exponent)
+            if value == 0.5:
+                return f'{self.prefix}sqrt({b})'
+            if value == -0.5:
+                return f'(1.0/{self.prefix}sqrt({b}))'
+            return f'{self.prefix}pow({b}, {_number(value)})'
+        return f'{self.prefix}pow({b}, {self._print(exponent)})'
+
+
+# -- kernels -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Layout:
+    """Describe the sizes of a generated library's arrays."""
+
+    size: int
+    inputs: int
+    parameters: int
+    values: int
+    blocks: Tuple[Tuple[str, int, int], ...]
+
+    @property
+    def terms(self) -> int:
+        """Return the length of one row of ``sd_terms`` output."""
+        return 2 * self.size * self.size + 3 * self.size
+
+
+def _cse(outputs: Sequence[Tuple[str, se.Basic]]):
+    exprs = [e for _, e in outputs]
+    return se.cse(exprs) if exprs else ([], [])
+
+
+def _straight_line(outputs: Sequence[Tuple[str, se.Basic]], names: Dict[se.Basic, str],
+                   indent: str = '    ', shared=None, vector: bool = False) -> List[str]:
+    """
+    Return C statements assigning ``outputs`` (lvalue, expr) after a shared CSE pass.
+
+    ``shared`` is a precomputed ``_cse(outputs)``; ``vector`` prints for the SIMD type
+    ``vd`` (every right-hand side is widened with ``ZV +`` so that constants fit).
+    """
+    replacements, reduced = shared if shared is not None else _cse(outputs)
+    printer = Printer(names, vector)
+    real = 'vd' if vector else 'double'
+    lines = []
+    for k, (sym, value) in enumerate(replacements):
+        cname = f't{k}'
+        text = printer(value)
+        lines.append(f'{indent}const {real} {cname} = {"ZV + " if vector else ""}{text};')
+        printer.names[sym] = cname
+    for (lvalue, _), e in zip(outputs, reduced):
+        text = printer(e)
+        if vector:
+            lvalue = lvalue.replace('const double ', 'const vd ')
+        lines.append(f'{indent}{lvalue} = {"ZV + " if vector else ""}{text};')
+    return lines
+
+
+def _fresh_inputs(groups: Sequence[Tuple[str, Sequence[se.Basic]]]):
+    """Return (substitution to Dummies, Dummy -> C name) for the input symbol groups."""
+    subs: Dict[se.Basic, se.Basic] = {}
+    names: Dict[se.Basic, str] = {}
+    for array, symbols in groups:
+        for k, s in enumerate(symbols):
+            if s in subs:
+                continue
+            d = se.Dummy(f'{array}{k}')
+            subs[s] = d
+            names[d] = f'{array}[{k}]'
+    return subs, names
+
+
+def _subs(expr, subs: Mapping[se.Basic, se.Basic]) -> se.Basic:
+    if not isinstance(expr, se.Basic):
+        expr = se.Integer(expr) if isinstance(expr, int) else se.RealDouble(float(expr))
+    return expr.xreplace(subs) if subs else expr
+
+
+def _flat(M: se.DenseMatrix) -> List[se.Basic]:
+    return [M[r, c] for r in range(M.rows) for c in range(M.cols)]
+
+
+@dataclass(frozen=True)
+class GeneratedSource:
+    """Hold the C text of a model's kernels and the layout of its arrays."""
+
+    text: str
+    layout: Layout
+
+    @property
+    def sha256(self) -> str:
+        """Return the SHA-256 of the C text."""
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+
+def generate(model, parameter_symbols: Sequence[se.Basic],
+             constant_symbols: Sequence[se.Basic]) -> GeneratedSource:
+    """
+    Return the C source of all kernels of ``model`` (a :class:`SystemModel`).
+
+    ``p`` is ``parameter_symbols`` (the system parameters, then the gravity symbols, then
+    ``constant_symbols``); ``sd_prepare`` computes p from the parameter values alone.
+    """
+    n = model.size
+    q, qd = list(model.q), list(model.qd)
+    params = list(parameter_symbols)
+    nv = len(model.parameter_names)
+    subs, names = _fresh_inputs([('q', q), ('qd', qd), ('p', params)])
+    value_subs, value_names = _fresh_inputs([('v', params[:nv])])
+
+    def tr(expr):
+        return _subs(expr, subs)
+
+    M = [[tr(model.M[r, c]) for c in range(n)] for r in range(n)]
+    G = [tr(model.G[r, 0]) for r in range(n)]
+    K = [[tr(model.K[r, c]) for c in range(n)] for r in range(n)]
+    qsym = [subs[s] for s in q]
+    D = [[[M[r][c].diff(x) if c >= r else None for c in range(n)] for r in range(n)]
+         for x in qsym]
+    nj = model.B.cols
+    blocks = tuple((name, b.rows, b.cols) for name, b in model.blocks.items())
+    out: List[str] = [
+        '/* Generated by serialdyn_ros.core.codegen; do not edit. */',
+        f'/* N = {n}, n_j = {nj}, P = {len(params)}, values = {nv} */',
+        HEADER,
+        '#if SD_PART1',
+    ]
+
+    # sd_prepare: parameter values -> p.
+    g_exprs = [_subs(e, value_subs) for e in model.gravity]
+    prep: List[Tuple[str, se.Basic]] = []
+    for k in range(nv):
+        prep.append((f'p[{k}]', _subs(params[k], value_subs)))
+    for k, e in enumerate(g_exprs):
+        prep.append((f'p[{nv + k}]', e))
+    for k, c in enumerate(constant_symbols):
+        prep.append((f'p[{nv + 3 + k}]', _subs(model.constants[c], value_subs)))
+    out.append('void sd_prepare(const double *v, double *p)\n{')
+    out += _straight_line(prep, value_names)
+    out.append('}\n')
+
+    # sd_constant: K, B.
+    const = [(f'o[{r * n + c}]', K[r][c]) for r in range(n) for c in range(n)]
+    const += [(f'o[{n * n + r * nj + c}]', tr(model.B[r, c]))
+              for r in range(n) for c in range(nj)]
+    out.append('void sd_constant(const double *p, double *o)\n{')
+    out += _straight_line(const, names)
+    out.append('}\n')
+
+    # mass and gravity.
+    mg = [(f'M[{r * n + c}]', M[r][c]) for r in range(n) for c in range(r, n)]
+    mg += [(f'G[{r}]', G[r]) for r in range(n)]
+    mirror = [f'    M[{c * n + r}] = M[{r * n + c}];'
+              for r in range(n) for c in range(r + 1, n)]
+    out.append('static inline void mass_gravity(const double *q, const double *p, '
+               'double *M, double *G)\n{')
+    out += _straight_line(mg, names)
+    out += mirror
+    out.append('}\n')
+
+    # terms: M, dM -> C, G, K q, tau.
+    dnames: Dict[Tuple[int, int, int], str] = {}
+    terms = list(mg)
+    for i in range(n):
+        for r in range(n):
+            for c in range(r, n):
+                e = D[i][r][c]
+                if e is not None and e != 0:
+                    name = f'd{i}_{r}_{c}'
+                    dnames[(i, r, c)] = name
+                    terms.append((f'const double {name}', e))
+    kq = []
+    for r in range(n):
+        parts = [(K[r][c], c) for c in range(n) if K[r][c] != 0]
+        terms += [(f'const double k{r}_{c}', e) for e, c in parts]
+        kq.append(' + '.join(f'k{r}_{c}*q[{c}]' for _, c in parts))
+    shared = _cse(terms)
+
+    def d(i: int, a: int, b: int) -> Optional[str]:
+        return dnames.get((i, min(a, b), max(a, b)))
+
+    def contraction(entries) -> str:
+        pieces = [f'{name}*qd[{i}]' for name, i in entries if name is not None]
+        return ' + '.join(pieces) if pieces else ''
+
+    def terms_body(vector: bool) -> List[str]:
+        real = 'vd' if vector else 'double'
+        zero = 'ZV' if vector else '0.0'
+        body = _straight_line(terms, names, shared=shared, vector=vector)
+        body += mirror
+        # C = (Mdot + W^T - W) / 2, Mdot = sum_i D_i qd_i, W_ab = sum_i (D_a)_bi qd_i.
+        mdot: Dict[Tuple[int, int], str] = {}
+        for k in range(n):
+            for j in range(k, n):
+                text = contraction([(d(i, k, j), i) for i in range(n)])
+                if text:
+                    mdot[(k, j)] = f'md{k}_{j}'
+                    body.append(f'    const {real} md{k}_{j} = {text};')
+        w: Dict[Tuple[int, int], str] = {}
+        for a in range(n):
+            for b in range(n):
+                text = contraction([(d(a, b, i), i) for i in range(n)])
+                if text:
+                    w[(a, b)] = f'w{a}_{b}'
+                    body.append(f'    const {real} w{a}_{b} = {text};')
+        for k in range(n):
+            for j in range(n):
+                parts = []
+                m = mdot.get((min(k, j), max(k, j)))
+                if m:
+                    parts.append(f'+ {m}')
+                if (j, k) in w:
+                    parts.append(f'+ {w[(j, k)]}')
+                if (k, j) in w:
+                    parts.append(f'- {w[(k, j)]}')
+                value = ('0.5*(' + ' '.join(parts).lstrip('+ ') + ')') if parts else zero
+                body.append(f'    C[{k * n + j}] = {value};')
+        for r in range(n):
+            body.append(f'    Kq[{r}] = {kq[r] or zero};')
+        body.append(f"""    for (int r = 0; r < {n}; ++r) {{
+        {real} s = G[r] + Kq[r];
+        for (int c = 0; c < {n}; ++c) s += C[r * {n} + c]*qd[c];
+        if (qdd)
+            for (int c = 0; c < {n}; ++c) s += M[r * {n} + c]*qdd[c];
+        tau[r] = s;
+    }}""")
+        return body
+
+    out.append('#endif /* part 1 */\n')
+    out.append('#if SD_PART2 && SD_VECTOR')
+    out.append('static inline void terms_v(const vd *q, const vd *qd, const vd *qdd, '
+               'const double *p,\n                           vd *M, vd *C, vd *G, vd *Kq, '
+               'vd *tau)\n{')
+    out += terms_body(True)
+    out.append('}\n')
+    out.append(BLOCK_TEMPLATE.replace('@N@', str(n)).replace('@NN@', str(n * n)))
+    out.append('#endif /* part 2 */\n')
+    out.append('#if SD_PART1')
+    out.append('static inline void terms(const double *q, const double *qd, const double *qdd,'
+               '\n                         const double *p, double *M, double *C, double *G,'
+               ' double *Kq,\n                         double *tau)\n{')
+    out += terms_body(False)
+    out.append('}\n')
+
+    # Exported entry points.
+    out.append(BATCH_TEMPLATE.replace('@N@', str(n)).replace('@NN@', str(n * n)))
+
+    # Blocks.
+    block_out: List[Tuple[str, se.Basic]] = []
+    start = 0
+    for name, b in model.blocks.items():
+        block_out += [(f'o[{start + r * b.cols + c}]', tr(b[r, c]))
+                      for r in range(b.rows) for c in range(b.cols)]
+        start += b.rows * b.cols
+    out.append('void sd_blocks(const double *q, const double *p, double *o)\n{')
+    out += _straight_line(block_out, names)
+    out.append('}\n')
+
+    # Energies: T = qd^T M qd / 2 from M, V_g, V_e = q^T K q / 2.
+    energy = [(f'M[{r * n + c}]', M[r][c]) for r in range(n) for c in range(r, n)]
+    energy.append(('o[1]', tr(model.gravity_potential)))
+    energy += [(f'K[{r * n + c}]', K[r][c]) for r in range(n) for c in range(n)]
+    out.append('void sd_energy(const double *q, const double *qd, const double *p, double *o)'
+               f'\n{{\n    double M[{n * n}], K[{n * n}];')
+    out += _straight_line(energy, names)
+    out.append(f"""    double t = 0.0, v = 0.0;
+    for (int r = 0; r < {n}; ++r) {{
+        t += M[r * {n + 1}]*qd[r]*qd[r];
+        v += K[r * {n + 1}]*q[r]*q[r];
+        for (int c = r + 1; c < {n}; ++c) {{
+            t += 2.0*M[r * {n} + c]*qd[r]*qd[c];
+            v += (K[r * {n} + c] + K[c * {n} + r])*q[r]*q[c];
+        }}
+    }}
+    o[0] = 0.5*t;
+    o[2] = 0.5*v;
+}}
+""")
+    layout = Layout(size=n, inputs=nj, parameters=len(params), values=nv, blocks=blocks)
+    total = sum(r * c for _, r, c in blocks)
+    out.append(f"""void sd_layout(long *o)
+{{
+    o[0] = {n}; o[1] = {nj}; o[2] = {len(params)}; o[3] = {nv}; o[4] = {total};
+    o[5] = {int(CODEGEN_VERSION)};
+}}
+
+int sd_vector_width(void)
+{{
+    return SD_W;
+}}
+
+int sd_vector_math(void)
+{{
+#if defined(SD_LIBMVEC) && defined(__GLIBC__)
+    return 1;
+#else
+    return 0;
+#endif
+}}
+""")
+    out.append('#endif /* part 1 */')
+    return GeneratedSource('\n'.join(out), layout)
+
+
+# -- compiling ---------------------------------------------------------------------------------
+def find_compiler() -> Optional[str]:
+    """Return the path of a C compiler (``$CC``, ``cc``, ``gcc``, ``clang``), or None."""
+    candidates = [os.environ.get('CC', ''), 'cc', 'gcc', 'clang']
+    for name in candidates:
+        if name:
+            path = shutil.which(name)
+            if path:
+                return path
+    return None
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except OSError:
+        pass
+    proc.communicate()
+
+
+def _run_compilers(cmds: Sequence[List[str]], compiler: str) -> List[Tuple[int, str]]:
+    """
+    Run compiler commands at the same time, each in its own process group.
+
+    Return (returncode, stderr) of each; kill every group and raise :class:`CodegenError`
+    when they do not finish within :data:`COMPILE_TIMEOUT` (any other interruption kills
+    them too and propagates).
+    """
+    procs: List[subprocess.Popen] = []
+    try:
+        for cmd in cmds:
+            procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                          text=True, start_new_session=True))
+    except OSError as exc:
+        for proc in procs:
+            _kill_group(proc)
+        raise CodegenError(f'compiler {compiler} failed: {exc}') from exc
+    results = []
+    deadline = time.monotonic() + COMPILE_TIMEOUT
+    try:
+        for proc in procs:
+            _, stderr = proc.communicate(timeout=max(deadline - time.monotonic(), 0.1))
+            results.append((proc.returncode, stderr))
+    except subprocess.TimeoutExpired:
+        for proc in procs:
+            _kill_group(proc)
+        raise CodegenError(f'compiler {compiler} did not finish within '
+                           f'{COMPILE_TIMEOUT:.0f} s') from None
+    except BaseException:
+        for proc in procs:
+            _kill_group(proc)
+        raise
+    return results
+
+
+def compile_source(text: str, target: str, compiler: Optional[str] = None) -> str:
+    """
+    Compile C ``text`` into the shared library ``target`` and return ``target``.
+
+    The two parts of the source (per-state kernels, SIMD batch kernel) are compiled at the
+    same time and linked.  Flags that the compiler refuses are dropped one set at a time;
+    when optimising takes longer than :data:`COMPILE_TIMEOUT`, ``-O0`` is used instead.
+    """
+    compiler = compiler or find_compiler()
+    if compiler is None:
+        raise CodegenError('no C compiler found (set $CC, or install gcc)')
+    directory = os.path.dirname(os.path.abspath(target))
+    with tempfile.TemporaryDirectory(prefix='serialdyn-cc-', dir=directory) as tmp:
+        src = os.path.join(tmp, 'model.c')
+        lib = os.path.join(tmp, 'model.so')
+        with open(src, 'w', encoding='utf-8') as handle:
+            handle.write(text)
+        errors: List[str] = []
+        attempts = [(TUNING_FLAGS + ('-DSD_LIBMVEC',), ('-lmvec',)), (TUNING_FLAGS, ()),
+                    (('-pthread',), ()), ((), ())]
+        level = COMPILE_FLAGS[0]
+        for extra, libs in attempts:
+            objects = [os.path.join(tmp, f'part{k}.o') for k in (1, 2)]
+            while True:
+                cmds = [[compiler, level, *COMPILE_FLAGS[1:], *extra, f'-DSD_PART={k}', '-c',
+                         '-o', obj, src] for k, obj in zip((1, 2), objects)]
+                try:
+                    results = _run_compilers(cmds, compiler)
+                    break
+                except CodegenError as exc:
+                    if level == '-O0':
+                        raise
+                    # The optimiser took too long: unoptimised code compiles in seconds.
+                    errors.append(str(exc))
+                    level = '-O0'
+            failed = [(cmd, err) for cmd, (rc, err) in zip(cmds, results) if rc != 0]
+            if not failed:
+                link = [compiler, *LINK_FLAGS, *extra, '-o', lib, *objects, *libs, '-lm']
+                (rc, err), = _run_compilers([link], compiler)
+                if rc == 0:
+                    break
+                failed = [(link, err)]
+            errors += [f'{" ".join(cmd[1:])}: {err.strip()[-1000:]}' for cmd, err in failed]
+        else:
+            raise CodegenError(f'compiler {compiler} failed: ' + ' | '.join(errors))
+        os.replace(lib, target)
+    return target
