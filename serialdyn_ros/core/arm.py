@@ -36,7 +36,7 @@ Symbol              Shape     Meaning
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import symengine as se
@@ -45,6 +45,7 @@ from .description import Arm, FlexibleLink, Joint, RigidLink
 from .expressions import symbol
 from .kinematics import beam_tip_transform, joint_motion, origin_transform
 from .modes import beam_constants
+from .symbolic import christoffel
 
 GRAVITY = (symbol('gravity_x'), symbol('gravity_y'), symbol('gravity_z'))
 
@@ -78,6 +79,14 @@ class ArmModel:
     K: se.DenseMatrix
     B: se.DenseMatrix
     constants: Mapping[se.Symbol, se.Basic]
+    rotating_tip: bool = False
+    _cache: Dict[str, se.DenseMatrix] = field(default_factory=dict, compare=False, repr=False)
+
+    def coriolis(self) -> se.DenseMatrix:
+        """Return the arm's own Christoffel-form ``C(q, qd)`` (computed once, then kept)."""
+        if 'C' not in self._cache:
+            self._cache['C'] = christoffel(self.M, self.q, self.qd)
+        return self._cache['C']
 
     def gravity_potential(self, gravity: Sequence[se.Basic] = GRAVITY) -> se.Basic:
         """Return the gravity potential ``-g . integral r dm``."""
@@ -219,7 +228,9 @@ def derive_chain(name: str, joints: Sequence[Joint], coordinates: Sequence[str],
     M = mass_matrix(bodies, q)
     return ArmModel(name=name, coordinates=tuple(coordinates),
                     joint_coordinates=tuple(j.name for j in joints), q=q, qd=qd,
-                    bodies=tuple(bodies), mount=mount, M=M, K=K, B=B, constants=constants)
+                    bodies=tuple(bodies), mount=mount, M=M, K=K, B=B, constants=constants,
+                    rotating_tip=any(isinstance(j.link, FlexibleLink) and j.link.tip_rotation
+                                     for j in joints))
 
 
 def derive_arm(arm: Arm) -> ArmModel:

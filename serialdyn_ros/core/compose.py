@@ -48,14 +48,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import time
-from typing import Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import symengine as se
 
 from .arm import ArmModel, derive_arm, first_moment, GRAVITY
-from .description import FlexibleLink, System
+from .description import System
 from .model import SystemModel
-from .symbolic import block_diagonal, christoffel, is_zero_matrix, reduce_matrix
+from .symbolic import (block_diagonal, christoffel_from_derivatives, is_zero_matrix,
+                       reduce_matrix, symmetric_derivatives)
 
 
 @dataclass(frozen=True)
@@ -67,10 +68,12 @@ class MassMoments:
     second: se.DenseMatrix
     first_jacobian: se.DenseMatrix
     mixed: Tuple[se.DenseMatrix, ...]
+    first_hessian: Tuple[se.DenseMatrix, ...]
+    mixed_derivatives: Tuple[Tuple[se.DenseMatrix, ...], ...]
 
 
 def mass_moments(model: ArmModel) -> MassMoments:
-    """Return the mass moments of an arm's bodies."""
+    """Return the mass moments of an arm's bodies and their derivatives."""
     qv = se.Matrix(list(model.q))
     mass = sum((b.gram[0, 0] for b in model.bodies), se.Integer(0))
     first = first_moment(model.bodies)
@@ -88,17 +91,43 @@ def mass_moments(model: ArmModel) -> MassMoments:
                     col = jac[a][:, j]
                     if not is_zero_matrix(col):
                         mixed[j] += w * col * cb.T
-    return MassMoments(mass, first, second, first.jacobian(qv), tuple(mixed))
+    P = first.jacobian(qv)
+    return MassMoments(mass, first, second, P, tuple(mixed),
+                       first_hessian=tuple(P.diff(x) for x in model.q),
+                       mixed_derivatives=tuple(tuple(Qj.diff(x) for Qj in mixed)
+                                               for x in model.q))
+
+
+def arm_moments(model: ArmModel) -> MassMoments:
+    """Return the arm's mass moments, computed once per arm model and then kept."""
+    if 'moments' not in model._cache:
+        model._cache['moments'] = mass_moments(model)
+    return model._cache['moments']
 
 
 def _trace_product(a: se.DenseMatrix, b: se.DenseMatrix) -> se.Basic:
     """Return ``tr(a b^T)``, the sum of the element-wise product."""
-    return sum((a[r, c] * b[r, c] for r in range(a.rows) for c in range(a.cols)
-                if a[r, c] != 0 and b[r, c] != 0), se.Integer(0))
+    return se.Add(*a.multiply_elementwise(b))
 
 
 def _vdot(a: se.DenseMatrix, b: se.DenseMatrix) -> se.Basic:
-    return sum((a[r, 0] * b[r, 0] for r in range(a.rows)), se.Integer(0))
+    """Return the dot product of two column vectors."""
+    return se.Add(*a.multiply_elementwise(b))
+
+
+def mount_metric(large: ArmModel) -> se.DenseMatrix:
+    """
+    Return ``R_m^T R_m - 1`` of the mount rotation, reduced, computed once per arm model.
+
+    R_m is a product of rotations (orthonormal by construction) unless a beam of the arm
+    rotates its tip frame by the linearised ``1 + [theta]x``; only then can it be non-zero, and
+    only then is it reduced (which would otherwise leave float round-off of decimal angles).
+    """
+    if 'mount_metric' not in large._cache:
+        R_m = large.mount[0:3, 0:3]
+        large._cache['mount_metric'] = (reduce_matrix(R_m.T * R_m - se.eye(3))
+                                        if large.rotating_tip else se.zeros(3, 3))
+    return large._cache['mount_metric']
 
 
 def _place(target: se.DenseMatrix, block: se.DenseMatrix, r0: int, c0: int) -> None:
@@ -107,12 +136,83 @@ def _place(target: se.DenseMatrix, block: se.DenseMatrix, r0: int, c0: int) -> N
             target[r0 + r, c0 + c] = block[r, c]
 
 
+def _coupling_derivatives(large: ArmModel, small: ArmModel, mom: MassMoments, o_k, R_k, u_k,
+                          W_k, RP, V_j, delta) -> List[se.DenseMatrix]:
+    r"""
+    Return :math:`\partial E / \partial q_i` of the coupling matrix E by its structure.
+
+    :math:`E = [[M_{L/S}, M_{cp}], [M_{cp}^T, \Delta_S]]` is bilinear in the mount terms
+    :math:`(o_k, R_k)` (functions of :math:`q_L`) and the small arm's moments (functions of
+    :math:`q_S`), so its derivatives are assembled from the mount's second derivatives and
+    the moments' derivatives (:math:`\partial p_S/\partial q_b = P_b`,
+    :math:`\partial \Sigma_S/\partial q_b = Q_b + Q_b^T`), each computed once, instead of
+    differentiating every entry of E.
+    """
+    nL, nS = len(large.q), len(small.q)
+    N = nL + nS
+    R_m = large.mount[0:3, 0:3]
+    o_kk = [[None] * nL for _ in range(nL)]
+    R_kk = [[None] * nL for _ in range(nL)]
+    for k in range(nL):
+        for a in range(k, nL):
+            o_kk[k][a] = o_kk[a][k] = o_k[k].diff(large.q[a])
+            R_kk[k][a] = R_kk[a][k] = R_k[k].diff(large.q[a])
+    P = mom.first_jacobian
+    delta_d = (symmetric_derivatives(delta, large.q + small.q) if not is_zero_matrix(delta)
+               else None)
+    out = []
+    for a in range(nL):                                     # derivatives along q_L
+        D = se.zeros(N, N)
+        u_ka = [R_kk[k][a] * mom.first for k in range(nL)]
+        W_ka = [R_kk[k][a] * mom.second for k in range(nL)]
+        for k in range(nL):
+            for j in range(k, nL):
+                value = (mom.mass * (_vdot(o_kk[k][a], o_k[j]) + _vdot(o_k[k], o_kk[j][a]))
+                         + _vdot(o_kk[k][a], u_k[j]) + _vdot(o_k[k], u_ka[j])
+                         + _vdot(o_kk[j][a], u_k[k]) + _vdot(o_k[j], u_ka[k])
+                         + _trace_product(W_ka[k], R_k[j]) + _trace_product(W_k[k], R_kk[j][a]))
+                D[k, j] = D[j, k] = value
+        RaP = R_k[a] * P
+        for k in range(nL):
+            for j in range(nS):
+                value = (_vdot(o_kk[k][a], RP[:, j]) + _vdot(o_k[k], RaP[:, j])
+                         + _trace_product(R_kk[k][a], V_j[j])
+                         + _trace_product(R_k[k], R_k[a] * mom.mixed[j]))
+                D[k, nL + j] = D[nL + j, k] = value
+        out.append(D)
+    for b in range(nS):                                     # derivatives along q_S
+        D = se.zeros(N, N)
+        x = small.q[b]
+        Pb = P[:, b]
+        dSigma = mom.mixed[b] + mom.mixed[b].T
+        RkPb = [R * Pb for R in R_k]
+        for k in range(nL):
+            W = R_k[k] * dSigma
+            for j in range(k, nL):
+                value = (_vdot(o_k[k], RkPb[j]) + _vdot(o_k[j], RkPb[k])
+                         + _trace_product(W, R_k[j]))
+                D[k, j] = D[j, k] = value
+        dRP = R_m * mom.first_hessian[b]
+        dV = [R_m * mom.mixed_derivatives[b][j] for j in range(nS)]
+        for k in range(nL):
+            for j in range(nS):
+                value = _vdot(o_k[k], dRP[:, j]) + _trace_product(R_k[k], dV[j])
+                D[k, nL + j] = D[nL + j, k] = value
+        out.append(D)
+    if delta_d is not None:
+        for i in range(N):
+            for r in range(nS):
+                for c in range(nS):
+                    out[i][nL + r, nL + c] = delta_d[i][r, c]
+    return out
+
+
 def compose_models(system: System, large: ArmModel, small: ArmModel,
                    moments: Optional[MassMoments] = None,
                    gravity: Sequence[se.Basic] = GRAVITY) -> SystemModel:
     """Compose the coupled model from the two arms' own models (and the small arm's moments)."""
     start = time.perf_counter()
-    mom = moments if moments is not None else mass_moments(small)
+    mom = moments if moments is not None else arm_moments(small)
     nL, nS = len(large.q), len(small.q)
     R_m = large.mount[0:3, 0:3]
     o_m = large.mount[0:3, 3]
@@ -135,13 +235,8 @@ def compose_models(system: System, large: ArmModel, small: ArmModel,
         for j in range(nS):
             M_cp[k, j] = _vdot(o_k[k], RP[:, j]) + _trace_product(R_k[k], V_j[j])
 
-    # R_m is a product of rotations (orthonormal by construction) unless a large-arm beam
-    # rotates its tip frame by the linearised 1 + [theta]x; only then can D be non-zero.
-    # Reducing it anyway would leave float round-off terms of decimal origin angles.
     delta = se.zeros(nS, nS)
-    tip_rotation = any(isinstance(j.link, FlexibleLink) and j.link.tip_rotation
-                       for j in system.large_arm.joints)
-    D = reduce_matrix(R_m.T * R_m - se.eye(3)) if tip_rotation else se.zeros(3, 3)
+    D = mount_metric(large)
     if not is_zero_matrix(D):
         qv = se.Matrix(list(small.q))
         for body in small.bodies:
@@ -172,14 +267,12 @@ def compose_models(system: System, large: ArmModel, small: ArmModel,
 
     q = large.q + small.q
     qd = large.qd + small.qd
-    extra = se.zeros(N, N)
-    _place(extra, M_LS, 0, 0)
-    _place(extra, M_cp, 0, nL)
-    _place(extra, M_cp.T, nL, 0)
-    _place(extra, delta, nL, nL)
-    parts = (block_diagonal(christoffel(large.M, large.q, large.qd),
-                            christoffel(small.M, small.q, small.qd)),
-             christoffel(extra, q, qd))
+
+    def coriolis() -> se.DenseMatrix:
+        dE = _coupling_derivatives(large, small, mom, o_k, R_k, u_k, W_k, RP, V_j, delta)
+        return (block_diagonal(large.coriolis(), small.coriolis())
+                + christoffel_from_derivatives(dE, qd))
+
     constants = dict(large.constants)
     constants.update(small.constants)
     return SystemModel(
@@ -190,7 +283,7 @@ def compose_models(system: System, large: ArmModel, small: ArmModel,
         K=block_diagonal(large.K, small.K), G=G, B=block_diagonal(large.B, small.B),
         gravity_potential=potential,
         blocks={'M_L': large.M, 'M_LS': M_LS, 'M_cp': M_cp, 'M_S': M_SS},
-        constants=constants, coriolis_parts=parts,
+        constants=constants, coriolis_builder=coriolis,
         derivation_seconds=time.perf_counter() - start)
 
 

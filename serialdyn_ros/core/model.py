@@ -26,7 +26,7 @@ expressions of the parameters.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, Mapping, Optional, Tuple
+from typing import Callable, Dict, Mapping, Optional, Tuple
 
 import symengine as se
 
@@ -54,7 +54,8 @@ class SystemModel:
     gravity_potential: se.Basic
     blocks: Mapping[str, se.DenseMatrix]
     constants: Mapping[se.Symbol, se.Basic]
-    coriolis_parts: Tuple[se.DenseMatrix, ...] = ()
+    coriolis_builder: Optional[Callable[[], se.DenseMatrix]] = field(
+        default=None, compare=False, repr=False)
     derivation_seconds: float = 0.0
     _cache: Dict[str, se.DenseMatrix] = field(default_factory=dict, compare=False, repr=False)
 
@@ -81,11 +82,8 @@ class SystemModel:
     def coriolis(self) -> se.DenseMatrix:
         """Return ``C(q, qd)`` (computed once, then kept)."""
         if 'C' not in self._cache:
-            if self.coriolis_parts:
-                total = self.coriolis_parts[0]
-                for part in self.coriolis_parts[1:]:
-                    total = total + part
-                self._cache['C'] = total
+            if self.coriolis_builder is not None:
+                self._cache['C'] = self.coriolis_builder()
             else:
                 self._cache['C'] = christoffel(self.M, self.q, self.qd)
         return self._cache['C']

@@ -29,21 +29,41 @@ from symengine.lib.symengine_wrapper import sympy2symengine
 import sympy
 
 
+def symmetric_derivatives(M: se.DenseMatrix,
+                          q: Sequence[se.Symbol]) -> List[se.DenseMatrix]:
+    """Return ``[dM/dq_i]`` of a symmetric ``M``, differentiating the upper triangle only."""
+    n = M.rows
+    out = []
+    for x in q:
+        D = se.zeros(n, n)
+        for r in range(n):
+            for c in range(r, n):
+                if M[r, c] != 0:
+                    D[r, c] = D[c, r] = M[r, c].diff(x)
+        out.append(D)
+    return out
+
+
+def christoffel_from_derivatives(dM: Sequence[se.DenseMatrix],
+                                 qd: Sequence[se.Symbol]) -> se.DenseMatrix:
+    """Return the Christoffel-form Coriolis matrix from the derivatives ``dM[i] = dM/dq_i``."""
+    n = len(qd)
+    d = [D.tolist() for D in dM]
+    half = se.Rational(1, 2)
+    rows = []
+    for k in range(n):
+        row = []
+        for j in range(n):
+            terms = [(d[i][k][j] + d[j][k][i] - d[k][i][j]) * qd[i] for i in range(n)]
+            row.append(half * se.Add(*terms))
+        rows.append(row)
+    return se.Matrix(rows)
+
+
 def christoffel(M: se.DenseMatrix, q: Sequence[se.Symbol],
                 qd: Sequence[se.Symbol]) -> se.DenseMatrix:
     """Return the Coriolis matrix of ``M`` built from Christoffel symbols of the first kind."""
-    n = len(q)
-    dM = [M.diff(x) for x in q]
-    C = se.zeros(n, n)
-    for k in range(n):
-        for j in range(n):
-            total = se.Integer(0)
-            for i in range(n):
-                term = dM[i][k, j] + dM[j][k, i] - dM[k][i, j]
-                if term != 0:
-                    total += term * qd[i]
-            C[k, j] = total / 2
-    return C
+    return christoffel_from_derivatives(symmetric_derivatives(M, q), qd)
 
 
 def block_diagonal(*blocks: se.DenseMatrix) -> se.DenseMatrix:
