@@ -403,7 +403,30 @@ def measure_derivation(system, repeat: int = DEFAULT_REPEAT) -> Dict[str, Dict[s
             best_c = min(best_c, end - middle)
             best_total = min(best_total, end - start)
         result[method] = {'M_G': best_mg, 'C': best_c, 'total': best_total}
+    result['composed_cached'] = _measure_cached_composition(system, repeat)
     return result
+
+
+def _measure_cached_composition(system, repeat: int) -> Dict[str, float]:
+    """Return the best times of composing from arm models derived (with C) beforehand."""
+    from .core.compose import arm_moments, compose_models, mount_metric
+    from .core.pipeline import arm_model
+    large, small = arm_model(system.large_arm), arm_model(system.small_arm)
+    large.coriolis()
+    small.coriolis()
+    arm_moments(small)
+    mount_metric(large)
+    best_mg = best_c = best_total = math.inf
+    for _ in range(repeat):
+        start = time.perf_counter()
+        model = compose_models(system, large, small)
+        middle = time.perf_counter()
+        model.coriolis()
+        end = time.perf_counter()
+        best_mg = min(best_mg, middle - start)
+        best_c = min(best_c, end - middle)
+        best_total = min(best_total, end - start)
+    return {'M_G': best_mg, 'C': best_c, 'total': best_total}
 
 
 def command_time(args: argparse.Namespace) -> int:
@@ -426,12 +449,18 @@ def command_time(args: argparse.Namespace) -> int:
              f'best of {args.repeat} runs, wall clock',
              environment, '',
              f'{"route":<10}{"derive [s]":>12}{"C [s]":>10}{"M, G and C [s]":>17}']
-    for method in ('composed', 'direct'):
+    labels = {'composed': 'composed', 'composed_cached': 'composed*', 'direct': 'direct'}
+    for method in ('composed', 'composed_cached', 'direct'):
         row = times[method]
-        lines.append(f'{method:<10}{row["M_G"]:>12.3f}{row["C"]:>10.3f}{row["total"]:>17.3f}')
-    lines += ['', f'M, G and C: composed / direct = {ratio:.2f}',
-              'derive returns M, G, K and B; the composed route also builds the Coriolis',
-              'parts of C there, the direct route builds C from M afterwards.']
+        lines.append(f'{labels[method]:<10}{row["M_G"]:>12.3f}{row["C"]:>10.3f}'
+                     f'{row["total"]:>17.3f}')
+    cached = times['composed_cached']['total']
+    speedup = direct['total'] / cached if cached > 0 else math.inf
+    lines += ['', f'M, G and C: composed / direct = {ratio:.2f} (from scratch)',
+              f'speed-up of composed* over direct: {speedup:.2f}x',
+              '(composed* = composed from the two arm models derived beforehand, with their',
+              'own C: the paper\'s "previously known" models)',
+              'derive returns M, G, K and B; C is built afterwards (lazily) by both routes.']
     sys.stdout.write('\n'.join(lines) + '\n')
     return 0
 

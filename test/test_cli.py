@@ -439,12 +439,12 @@ def test_time_prints_a_table_of_both_routes(capsys):
     status, out, err = run(capsys, 'time', MOBILE, '--repeat', '1')
     assert status == 0, err
     rows = [line.split() for line in out.splitlines()
-            if line.split()[:1] in (['composed'], ['direct'])]
-    assert [r[0] for r in rows] == ['composed', 'direct']
+            if line.split()[:1] in (['composed'], ['composed*'], ['direct'])]
+    assert [r[0] for r in rows] == ['composed', 'composed*', 'direct']
     assert all(len(r) == 4 and all(math.isfinite(float(x)) for x in r[1:]) for r in rows)
     status, out, err = run(capsys, 'time', MOBILE, '--repeat', '1', '--format', 'json')
     doc = json.loads(out)
-    assert set(doc['seconds']) == {'composed', 'direct'}
+    assert set(doc['seconds']) == {'composed', 'composed_cached', 'direct'}
 
 
 def test_help_exits_with_0(capsys):
