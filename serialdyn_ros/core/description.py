@@ -267,7 +267,7 @@ def system_from_document(doc: Mapping[Any, Any], source: Optional[str] = None) -
     """
     if not isinstance(doc, Mapping):
         raise DescriptionError('', 'a system description must be a mapping, '
-                                   f'got {_describe(doc)}')
+                                   f'got {describe_value(doc)}')
     from .urdf import expand_urdf_arms  # lazy: urdf.py imports this module
     doc = expand_urdf_arms(doc, os.path.dirname(os.path.abspath(source)) if source else None)
     _check_keys(doc, _SYSTEM_KEYS, '')
@@ -314,7 +314,7 @@ def _source_text(source: Any) -> Tuple[str, Optional[str]]:
         path = source
     else:
         raise DescriptionError('', 'expected a file path or YAML text, '
-                                   f'got {_describe(source)}')
+                                   f'got {describe_value(source)}')
     try:
         with open(path, 'rb') as stream:
             data = stream.read(MAX_DOCUMENT_BYTES + 1)
@@ -370,7 +370,7 @@ def _parse_document(text: str, path: Optional[str], what: str) -> Dict[Any, Any]
         raise DescriptionError('', f'the {what} description{where} is empty')
     if not isinstance(doc, dict):
         raise DescriptionError('', f'the {what} description{where} must be a mapping, '
-                                   f'got {_describe(doc)}')
+                                   f'got {describe_value(doc)}')
     _check_budget(doc, where)
     return doc
 
@@ -452,8 +452,8 @@ def _expressions() -> Any:
     return expressions
 
 
-def _describe(value: Any) -> str:
-    """Return a short description of a wrongly typed value."""
+def describe_value(value: Any) -> str:
+    """Return a short description of a wrongly typed value, for error messages."""
     if value is None:
         return 'nothing (null)'
     text = repr(value)
@@ -478,14 +478,14 @@ def _check_keys(doc: Mapping[Any, Any], allowed: Sequence[str], path: str) -> No
 def _mapping(value: Any, path: str, what: str = 'a mapping') -> Mapping[Any, Any]:
     """Return ``value`` if it is a mapping."""
     if not isinstance(value, Mapping):
-        raise DescriptionError(path, f'must be {what}, got {_describe(value)}')
+        raise DescriptionError(path, f'must be {what}, got {describe_value(value)}')
     return value
 
 
 def _text(value: Any, path: str) -> str:
     """Return a non-empty string."""
     if not isinstance(value, str) or not value.strip():
-        raise DescriptionError(path, f'must be a non-empty string, got {_describe(value)}')
+        raise DescriptionError(path, f'must be a non-empty string, got {describe_value(value)}')
     return value
 
 
@@ -493,7 +493,7 @@ def _identifier(value: Any, path: str) -> str:
     """Return an identifier usable as a symbol name."""
     if not isinstance(value, str) or not _IDENTIFIER.fullmatch(value):
         raise DescriptionError(path, 'must be an identifier ([A-Za-z_][A-Za-z0-9_]*), '
-                                     f'got {_describe(value)}')
+                                     f'got {describe_value(value)}')
     if keyword.iskeyword(value):
         raise DescriptionError(path, f'{value!r} is a Python keyword')
     if value in RESERVED_NAMES:
@@ -515,14 +515,14 @@ def _parameters(value: Any, path: str) -> Dict[str, float]:
             if isinstance(number, str) and _looks_numeric(number):
                 hint = ' (YAML 1.1 reads 2.0e4 as text: write 2.0e+4 or 20000.0)'
             raise DescriptionError(key_path, 'must be a finite number, '
-                                             f'got {_describe(number)}{hint}')
+                                             f'got {describe_value(number)}{hint}')
         try:
             converted = float(number)
         except OverflowError:
             converted = math.inf
         if not math.isfinite(converted):
             raise DescriptionError(key_path, f'must be a finite number, '
-                                             f'got {_describe(number)}')
+                                             f'got {describe_value(number)}')
         result[key] = converted
     return result
 
@@ -555,7 +555,7 @@ def _default(expr: Expr, parameters: Mapping[str, float], path: str) -> float:
 def _vector3(value: Any, parameters: Mapping[str, float], path: str) -> Vector3:
     """Parse a list of exactly three scalars."""
     if not isinstance(value, (list, tuple)) or len(value) != 3:
-        raise DescriptionError(path, f'must be a list of 3 scalars, got {_describe(value)}')
+        raise DescriptionError(path, f'must be a list of 3 scalars, got {describe_value(value)}')
     x, y, z = (_scalar(item, parameters, f'{path}[{k}]') for k, item in enumerate(value))
     return (x, y, z)
 
@@ -625,7 +625,7 @@ def _arm(doc: Any, parameters: Mapping[str, float], path: str,
     joints_path = _join(path, 'joints')
     if not isinstance(joints_doc, (list, tuple)):
         raise DescriptionError(joints_path, 'must be a list of joints, '
-                                            f'got {_describe(joints_doc)}')
+                                            f'got {describe_value(joints_doc)}')
     if not joints_doc:
         raise DescriptionError(joints_path, 'must list at least one joint')
     joints = tuple(_joint(item, parameters, f'{joints_path}[{k}]', registry)
@@ -648,7 +648,7 @@ def _joint(doc: Any, parameters: Mapping[str, float], path: str,
     joint_type = doc['type']
     if not isinstance(joint_type, str) or joint_type not in JOINT_TYPES:
         raise DescriptionError(f'{path}.type', "must be 'revolute' or 'prismatic', "
-                                               f'got {_describe(joint_type)}')
+                                               f'got {describe_value(joint_type)}')
     axis = _axis(doc['axis'], parameters, f'{path}.axis')
     origin = _transform(doc['origin'], parameters, f'{path}.origin') if 'origin' in doc \
         else Transform()
@@ -773,10 +773,10 @@ def _flexible(doc: Any, name: str, parameters: Mapping[str, float], link_path: s
     bending = doc.get('bending', 'y')
     if not isinstance(bending, str) or bending not in BENDING_DIRECTIONS:
         raise DescriptionError(f'{path}.bending', "must be 'y' or 'z', "
-                                                  f'got {_describe(bending)}')
+                                                  f'got {describe_value(bending)}')
     modes = doc.get('modes', 1)
     if isinstance(modes, bool) or not isinstance(modes, int):
-        raise DescriptionError(f'{path}.modes', f'must be an integer, got {_describe(modes)}')
+        raise DescriptionError(f'{path}.modes', f'must be an integer, got {describe_value(modes)}')
     if not 1 <= modes <= MAX_MODES:
         raise DescriptionError(f'{path}.modes', f'must be between 1 and {MAX_MODES}, '
                                                 f'got {modes}')
@@ -784,13 +784,13 @@ def _flexible(doc: Any, name: str, parameters: Mapping[str, float], link_path: s
     tip_rotation = doc.get('tip_rotation', True)
     if not isinstance(tip_rotation, bool):
         raise DescriptionError(f'{path}.tip_rotation', 'must be true or false, '
-                                                       f'got {_describe(tip_rotation)}')
+                                                       f'got {describe_value(tip_rotation)}')
     if 'mode_names' in doc:
         names_path = f'{path}.mode_names'
         mode_names = doc['mode_names']
         if not isinstance(mode_names, (list, tuple)) or len(mode_names) != modes:
             raise DescriptionError(names_path, f'must be a list of {modes} name(s), one '
-                                               f'per mode, got {_describe(mode_names)}')
+                                               f'per mode, got {describe_value(mode_names)}')
         for k, mode_name in enumerate(mode_names):
             registry.coordinate(mode_name, f'{names_path}[{k}]')
         names = tuple(mode_names)
@@ -811,7 +811,7 @@ def _shape(value: Any, modes: int, parameters: Mapping[str, float],
         return ClampedFree()
     if not isinstance(value, Mapping):
         raise DescriptionError(path, "must be 'clamped_free' or {polynomial: [[c2, c3, "
-                                     f'...], ...]}}, got {_describe(value)}')
+                                     f'...], ...]}}, got {describe_value(value)}')
     _check_keys(value, _SHAPE_KEYS, path)
     if 'polynomial' not in value:
         raise DescriptionError(f'{path}.polynomial', 'is required')
@@ -819,13 +819,13 @@ def _shape(value: Any, modes: int, parameters: Mapping[str, float],
     rows_path = f'{path}.polynomial'
     if not isinstance(rows, (list, tuple)) or len(rows) != modes:
         raise DescriptionError(rows_path, f'must be a list of {modes} coefficient '
-                                          f'list(s), one per mode, got {_describe(rows)}')
+                                          f'list(s), one per mode, got {describe_value(rows)}')
     coefficients = []
     for k, row in enumerate(rows):
         row_path = f'{rows_path}[{k}]'
         if not isinstance(row, (list, tuple)) or not row:
             raise DescriptionError(row_path, 'must be a non-empty list of coefficients '
-                                             f'[c2, c3, ...], got {_describe(row)}')
+                                             f'[c2, c3, ...], got {describe_value(row)}')
         if len(row) > MAX_POLYNOMIAL_TERMS:
             raise DescriptionError(row_path, f'has more than {MAX_POLYNOMIAL_TERMS} '
                                              'coefficients')

@@ -48,7 +48,7 @@ import warnings
 
 import symengine as se
 
-from .description import DescriptionError
+from .description import DescriptionError, describe_value
 
 MAX_TEXT_LENGTH = 256
 MAX_NODES = 200
@@ -154,7 +154,7 @@ def parse_scalar(value: Union[int, float, str], names: Collection[str],
         return _number(value, path)
     if not isinstance(value, str):
         raise DescriptionError(
-            path, f'must be a number or parameter name, got {_describe(value)}')
+            path, f'must be a number or parameter name, got {describe_value(value)}')
     text = value.strip()
     if not text:
         raise DescriptionError(path, 'must be a number or parameter name, got an empty string')
@@ -182,16 +182,6 @@ def parse_scalar(value: Union[int, float, str], names: Collection[str],
     result = walker.build(tree.body, 0)
     _check_result(result, path)
     return result
-
-
-def _describe(value: object) -> str:
-    """Return a short description of a wrongly typed YAML value."""
-    if value is None:
-        return 'nothing (null)'
-    text = repr(value)
-    if len(text) > 40:
-        text = text[:37] + '...'
-    return f'{type(value).__name__} {text}'
 
 
 def _number(value: Union[int, float], path: str) -> se.Basic:

@@ -89,7 +89,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from .description import Arm, arm_from_document, DescriptionError
+from .description import Arm, arm_from_document, DescriptionError, describe_value
 
 MAX_URDF_BYTES = 4 << 20
 URDF_ARM_KEYS = ('name', 'urdf', 'urdf_xml', 'root_link', 'tip_link', 'flexible_links',
@@ -220,7 +220,7 @@ def resolve_urdf_path(reference: Union[str, 'os.PathLike[str]'], *,
         reference = os.fsdecode(os.fspath(reference))
     if not isinstance(reference, str) or not reference.strip():
         raise DescriptionError(path, 'must be a non-empty path or package:// URI, got '
-                                     f'{_describe(reference)}')
+                                     f'{describe_value(reference)}')
     if '\x00' in reference:
         raise DescriptionError(path, 'must not contain NUL characters')
     if reference.startswith('package://'):
@@ -302,7 +302,7 @@ def parse_urdf(xml: Union[str, bytes], *, where: str = '', path: str = '') -> An
     elif isinstance(xml, (bytes, bytearray)):
         data = bytes(xml)
     else:
-        raise DescriptionError(path, f'must be URDF text, got {_describe(xml)}')
+        raise DescriptionError(path, f'must be URDF text, got {describe_value(xml)}')
     if len(data) > MAX_URDF_BYTES:
         raise DescriptionError(path, f'the URDF{where} is larger than {MAX_URDF_BYTES} bytes')
     if not data.strip():
@@ -621,7 +621,7 @@ class _ChainBuilder:
             return {}
         if not isinstance(flexible, Mapping):
             raise DescriptionError(path, 'must be a mapping of link name -> flexible '
-                                         f'fields, got {_describe(flexible)}')
+                                         f'fields, got {describe_value(flexible)}')
         moved = [j.child for j in moving]
         out = {}
         for link_name, fields in flexible.items():
@@ -632,14 +632,14 @@ class _ChainBuilder:
             if not isinstance(fields, Mapping):
                 raise DescriptionError(link_path, 'must be a mapping of the flexible '
                                                   'fields (length, mass_per_length, ...), '
-                                                  f'got {_describe(fields)}')
+                                                  f'got {describe_value(fields)}')
             if 'length' not in fields:
                 raise DescriptionError(_join(link_path, 'length'), 'is required')
             length = fields['length']
             if isinstance(length, bool) or not isinstance(length, (int, float, str)):
                 raise DescriptionError(_join(link_path, 'length'), 'must be a number or '
                                                                    'expression, got '
-                                                                   f'{_describe(length)}')
+                                                                   f'{describe_value(length)}')
             out[link_name] = fields
         return out
 
@@ -651,7 +651,7 @@ class _ChainBuilder:
         if tip is not None:
             if not isinstance(tip, Mapping):
                 raise DescriptionError(path, f'must be a mapping with xyz and/or rpy, got '
-                                             f'{_describe(tip)}')
+                                             f'{describe_value(tip)}')
             for key in tip:
                 if key not in ('xyz', 'rpy'):
                     raise DescriptionError(path, f'unknown key {key!r} (allowed: xyz, rpy)')
@@ -671,7 +671,7 @@ class _ChainBuilder:
                 xyz = user.get('xyz', [0.0, 0.0, 0.0])
                 if not isinstance(xyz, (list, tuple)) or len(xyz) != 3:
                     raise DescriptionError(_join(path, 'xyz'), 'must be a list of 3 '
-                                                               f'scalars, got {_describe(xyz)}')
+                                                               f'scalars, got {describe_value(xyz)}')
                 xyz = list(xyz)
                 xyz[0] = _subtract(xyz[0], shift)
                 user['xyz'] = xyz
@@ -850,15 +850,5 @@ def _join(path: str, key: Any) -> str:
 def _text(value: Any, path: str) -> str:
     """Return a non-empty string."""
     if not isinstance(value, str) or not value.strip():
-        raise DescriptionError(path, f'must be a non-empty string, got {_describe(value)}')
+        raise DescriptionError(path, f'must be a non-empty string, got {describe_value(value)}')
     return value
-
-
-def _describe(value: Any) -> str:
-    """Return a short description of a wrongly typed value."""
-    if value is None:
-        return 'nothing (null)'
-    text = repr(value)
-    if len(text) > 40:
-        text = text[:37] + '...'
-    return f'{type(value).__name__} {text}'
