@@ -1,0 +1,273 @@
+r"""
+Computed-torque control: exact inverse dynamics of a possibly underactuated system.
+
+The plant is
+
+.. math::
+
+    M(q)\,\ddot q + h(q, \dot q) = B \tau, \qquad h = C(q, \dot q)\,\dot q + K q + G(q).
+
+The coordinates split into the *actuated* ones :math:`r` (the coordinates named by the
+columns of :math:`B`, i.e. the joints) and the *free* ones :math:`f` (the modal coordinates
+of flexible links).  The law imposes on the actuated coordinates the reference acceleration
+
+.. math::
+
+    a_r = \ddot q_d + K_d (\dot q_d - \dot q_r) + K_p (q_d - q_r)
+
+and solves the equations of motion, at the measured state (modal coordinates included),
+for the unknown modal accelerations and the joint efforts together:
+
+.. math::
+
+    \begin{bmatrix} M_{:,f} & -B \end{bmatrix}
+    \begin{bmatrix} \ddot q_f \\ \tau \end{bmatrix} = -h - M_{:,r}\, a_r .
+
+This is a square system (:math:`n_f + n_\tau = N`).  For clamped modes (:math:`B_f = 0`,
+:math:`B_r = 1`) it reduces to
+
+.. math::
+
+    \tau = (M_{rr} - M_{rf} M_{ff}^{-1} M_{fr})\, a_r + h_r - M_{rf} M_{ff}^{-1} h_f ,
+
+and for a rigid system (no free coordinates) to :math:`\tau = B_r^{-1} (M a_r + h)`.  The
+actuated accelerations then equal :math:`a_r` exactly; the modes follow their own (zero)
+dynamics.  A near-singular :math:`M` (hence :math:`M_{ff}`, whose condition number is
+bounded by that of :math:`M` for a positive definite :math:`M`) is refused with a
+:class:`SingularityError` instead of returning huge efforts.
+
+==================  ==========  ========================================================
+Symbol              Shape       Meaning
+==================  ==========  ========================================================
+``q``, ``qd``       N           coordinates and velocities, model order
+``M``               N x N       inertia matrix
+``h``               N           :math:`C \dot q + K q + G`
+``B``               N x n       input matrix, columns = actuated joints (model order)
+``actuated_index``  n           index of each actuated joint's coordinate in ``q``
+``a_r``             n           reference acceleration of the actuated coordinates
+``tau``             n           joint efforts, model order of the actuated joints
+``kp``, ``kd``      n           diagonal proportional / derivative gains
+==================  ==========  ========================================================
+
+:func:`sample_trajectory` evaluates a desired trajectory given as time-stamped points
+(cubic Hermite when velocities are given, else piecewise linear).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+#: Default bound on the condition number of ``M`` (and of the square inverse-dynamics
+#: system) above which the law refuses to compute efforts.
+DEFAULT_MAX_CONDITION = 1e8
+
+
+class SingularityError(ValueError):
+    """Report an inertia matrix (or inverse-dynamics system) too ill-conditioned to use."""
+
+
+@dataclass(frozen=True)
+class InverseDynamics:
+    """Hold the result of the inverse dynamics: efforts and all accelerations."""
+
+    tau: np.ndarray
+    qdd: np.ndarray
+    condition: float
+
+
+def actuated_indices(coordinates: Sequence[str], actuated: Sequence[str]) -> np.ndarray:
+    """Return the index in ``coordinates`` of each actuated joint, in ``actuated`` order."""
+    position = {name: i for i, name in enumerate(coordinates)}
+    missing = [name for name in actuated if name not in position]
+    if missing:
+        raise ValueError(f'actuated joint(s) {", ".join(missing)} are not coordinates '
+                         f'({", ".join(coordinates)})')
+    if len(set(actuated)) != len(actuated):
+        raise ValueError('actuated joints must be unique')
+    return np.array([position[name] for name in actuated], dtype=int)
+
+
+def reference_acceleration(q_actuated: np.ndarray, qd_actuated: np.ndarray,
+                           q_desired: np.ndarray, qd_desired: np.ndarray,
+                           qdd_desired: np.ndarray, kp: np.ndarray,
+                           kd: np.ndarray) -> np.ndarray:
+    """Return ``a_r = qdd_d + kd (qd_d - qd) + kp (q_d - q)`` (element-wise gains)."""
+    return qdd_desired + kd * (qd_desired - qd_actuated) + kp * (q_desired - q_actuated)
+
+
+class InverseDynamicsSolver:
+    """Solve ``M qdd + h = B tau`` for ``tau`` and the free accelerations, given ``a_r``."""
+
+    def __init__(self, size: int, actuated_index: Sequence[int], input_matrix: np.ndarray,
+                 max_condition: float = DEFAULT_MAX_CONDITION) -> None:
+        """Partition the ``size`` coordinates into actuated (``actuated_index``) and free."""
+        r = np.asarray(actuated_index, dtype=int).reshape(-1)
+        B = np.asarray(input_matrix, dtype=float)
+        if B.shape != (size, r.size):
+            raise ValueError(f'input matrix must be {size} x {r.size}, got {B.shape}')
+        if len(set(r.tolist())) != r.size or np.any(r < 0) or np.any(r >= size):
+            raise ValueError(f'actuated indices must be unique and in 0..{size - 1}')
+        if not max_condition > 1.0:
+            raise ValueError(f'max_condition must be > 1, got {max_condition}')
+        self.size = size
+        self.r = r
+        taken = set(r.tolist())
+        self.f = np.array([i for i in range(size) if i not in taken], dtype=int)
+        self._ff = np.ix_(self.f, self.f)
+        self._fr = np.ix_(self.f, r)
+        self.B = B
+        self.max_condition = float(max_condition)
+        B_r = B[r, :]
+        # B_f = 0 (clamped modes, or a rigid system): tau = B_r^-1 (rows r of M qdd + h).
+        self._separable = not np.any(B[self.f, :])
+        self._B_r_inv: Optional[np.ndarray] = None
+        if self._separable and not np.array_equal(B_r, np.eye(r.size)):
+            self._check_condition(np.linalg.cond(B_r), 'the actuated rows of B')
+            self._B_r_inv = np.linalg.inv(B_r)
+
+    def _check_condition(self, value: float, what: str) -> None:
+        if not np.isfinite(value) or value > self.max_condition:
+            raise SingularityError(
+                f'{what} is near-singular (condition number {value:.3g} > '
+                f'{self.max_condition:.3g}); refusing to compute efforts')
+
+    def condition(self, M: np.ndarray) -> float:
+        """Return the condition number of the symmetric ``M`` (inf if not positive definite)."""
+        eig = np.linalg.eigvalsh(M)
+        if not eig[0] > 0.0:
+            return float('inf')
+        return float(eig[-1] / eig[0])
+
+    def solve(self, M: np.ndarray, h: np.ndarray, a_r: np.ndarray) -> InverseDynamics:
+        """
+        Return the efforts and accelerations that give the actuated coordinates ``a_r``.
+
+        Raise :class:`SingularityError` if ``M`` is not positive definite or its condition
+        number (which bounds that of ``M_ff``) exceeds ``max_condition``.
+        """
+        cond = self.condition(M)
+        if cond == float('inf'):
+            raise SingularityError('M is not positive definite; refusing to compute efforts')
+        self._check_condition(cond, 'M')
+        r, f = self.r, self.f
+        qdd = np.empty(self.size)
+        qdd[r] = a_r
+        if self._separable:
+            if f.size:
+                qdd[f] = np.linalg.solve(M[self._ff], -h[f] - M[self._fr] @ a_r)
+            tau = M[r, :] @ qdd + h[r]
+            if self._B_r_inv is not None:
+                tau = self._B_r_inv @ tau
+            return InverseDynamics(tau=tau, qdd=qdd, condition=cond)
+        A = np.hstack([M[:, f], -self.B])
+        scale = np.linalg.norm(A, axis=0)
+        if not np.all(scale > 0.0):
+            raise SingularityError('the inverse-dynamics system [M_f, -B] has a zero column')
+        self._check_condition(np.linalg.cond(A / scale),
+                              'the inverse-dynamics system [M_f, -B]')
+        x = np.linalg.solve(A, -h - M[:, r] @ a_r)
+        qdd[f] = x[:f.size]
+        return InverseDynamics(tau=x[f.size:], qdd=qdd, condition=cond)
+
+
+class ComputedTorque:
+    """Compute joint efforts with the computed-torque law on a :class:`NumericModel`."""
+
+    def __init__(self, model, kp: Sequence[float], kd: Sequence[float],
+                 max_condition: float = DEFAULT_MAX_CONDITION) -> None:
+        """Use ``model``'s coordinates and ``B``; gains are per actuated joint (or one)."""
+        self.model = model
+        self.actuated_index = actuated_indices(model.coordinates, model.actuated)
+        self.kp = broadcast_gains(kp, len(model.actuated), 'kp')
+        self.kd = broadcast_gains(kd, len(model.actuated), 'kd')
+        self.solver = InverseDynamicsSolver(model.size, self.actuated_index,
+                                            model.input_matrix(), max_condition)
+
+    def refresh(self) -> None:
+        """Re-read ``B`` from the model (after ``set_values``)."""
+        self.solver = InverseDynamicsSolver(self.model.size, self.actuated_index,
+                                            self.model.input_matrix(),
+                                            self.solver.max_condition)
+
+    def efforts(self, q: np.ndarray, qd: np.ndarray, q_desired: np.ndarray,
+                qd_desired: np.ndarray, qdd_desired: np.ndarray) -> InverseDynamics:
+        """Return the efforts tracking the desired actuated motion from state ``(q, qd)``."""
+        q = np.asarray(q, dtype=float)
+        qd = np.asarray(qd, dtype=float)
+        model = self.model
+        M, G = model.mass_and_gravity(q)
+        h = model.coriolis_matrix(q, qd) @ qd + model.stiffness_forces(q) + G
+        r = self.actuated_index
+        a_r = reference_acceleration(q[r], qd[r], np.asarray(q_desired, dtype=float),
+                                     np.asarray(qd_desired, dtype=float),
+                                     np.asarray(qdd_desired, dtype=float), self.kp, self.kd)
+        return self.solver.solve(M, h, a_r)
+
+
+def broadcast_gains(values: Sequence[float], count: int, name: str) -> np.ndarray:
+    """Return ``values`` as ``count`` finite non-negative gains (one value applies to all)."""
+    arr = np.asarray(values, dtype=float).reshape(-1)
+    if arr.size == 1:
+        arr = np.full(count, arr[0])
+    if arr.size != count:
+        raise ValueError(f'{name} must have 1 or {count} values (one per actuated joint), '
+                         f'got {arr.size}')
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0.0):
+        raise ValueError(f'{name} must be finite and non-negative, got {arr.tolist()}')
+    return arr
+
+
+def sample_trajectory(times: np.ndarray, positions: np.ndarray,
+                      velocities: Optional[np.ndarray], accelerations: Optional[np.ndarray],
+                      t: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""
+    Return desired ``(position, velocity, acceleration)`` at time ``t``.
+
+    ``times`` (P, strictly increasing) are the points' times; ``positions`` is P x n,
+    ``velocities`` and ``accelerations`` are P x n or None.  Between two points the
+    position is the cubic Hermite interpolant when velocities are given (its derivatives
+    give the velocity, and the acceleration unless accelerations are given, which are then
+    interpolated linearly), else linear (velocity = the segment's slope unless velocities
+    are given, acceleration 0 unless given).  Before the first point the first point is
+    held, after the last point the last point is held, both with zero velocity and
+    acceleration.  A single point is a setpoint: its position, velocity and acceleration
+    (zero when not given) at every time.
+    """
+    p = np.asarray(positions, dtype=float)
+    n = p.shape[1]
+    v = None if velocities is None else np.asarray(velocities, dtype=float)
+    a = None if accelerations is None else np.asarray(accelerations, dtype=float)
+    zero = np.zeros(n)
+    if p.shape[0] == 1:
+        return (p[0].copy(), zero if v is None else v[0].copy(),
+                zero if a is None else a[0].copy())
+    times = np.asarray(times, dtype=float)
+    if t <= times[0]:
+        return p[0].copy(), zero, zero.copy()
+    if t >= times[-1]:
+        return p[-1].copy(), zero, zero.copy()
+    k = int(np.searchsorted(times, t, side='right')) - 1
+    t0, t1 = times[k], times[k + 1]
+    dt = t1 - t0
+    s = (t - t0) / dt
+    p0, p1 = p[k], p[k + 1]
+    if v is None:
+        pos = p0 + s * (p1 - p0)
+        vel = (p1 - p0) / dt
+        acc = zero if a is None else a[k] + s * (a[k + 1] - a[k])
+        return pos, vel, acc
+    m0, m1 = v[k] * dt, v[k + 1] * dt
+    s2, s3 = s * s, s * s * s
+    pos = ((2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0
+           + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1)
+    vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0
+           + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / dt
+    if a is None:
+        acc = ((12 * s - 6) * p0 + (6 * s - 4) * m0 + (-12 * s + 6) * p1
+               + (6 * s - 2) * m1) / (dt * dt)
+    else:
+        acc = a[k] + s * (a[k + 1] - a[k])
+    return pos, vel, acc

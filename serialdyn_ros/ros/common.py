@@ -1,0 +1,315 @@
+"""
+Share the small ROS-side helpers of the nodes: description loading, layouts, statistics.
+
+Nothing here computes physics; it resolves ``package://`` paths with ament_index_python,
+merges the inline ``large_arm``/``small_arm`` YAML sections into a description document,
+builds preallocated ``Float64MultiArray`` messages and keeps timing statistics.
+"""
+
+from __future__ import annotations
+
+import array
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple
+
+import numpy as np
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from serialdyn_ros.core.description import (
+    DescriptionError, read_document, System, system_from_document)
+
+PACKAGE = 'serialdyn_ros'
+DEFAULT_SYSTEM = 'mobile_manipulator.yaml'
+PACKAGE_URL = 'package://'
+SECTIONS = ('large_arm', 'small_arm')
+CONFIGS = ('mobile_manipulator', 'macro_micro')
+
+
+def package_share(package: str = PACKAGE) -> Path:
+    """
+    Return the share directory of ``package`` from the ament index.
+
+    For this package, fall back to the source tree (``<repo>/config`` lives next to the
+    ``serialdyn_ros`` Python package) when the package is not on ``AMENT_PREFIX_PATH``.
+    """
+    from ament_index_python.packages import (
+        get_package_share_directory, PackageNotFoundError)
+    try:
+        return Path(get_package_share_directory(package))
+    except PackageNotFoundError:
+        source = Path(__file__).resolve().parents[2]
+        if package == PACKAGE and (source / 'config').is_dir():
+            return source
+        raise DescriptionError('system_file', f'package {package!r} is not in the ament '
+                                              'index (source the install setup.bash)') from None
+
+
+def default_system_file() -> str:
+    """Return the path of the embedded default description (mobile manipulator)."""
+    return str(package_share() / 'config' / DEFAULT_SYSTEM)
+
+
+def config_path(name: str) -> str:
+    """Return the installed path of ``config/<name>.yaml`` (``name`` in :data:`CONFIGS`)."""
+    return str(package_share() / 'config' / f'{name}.yaml')
+
+
+def resolve_path(text: str) -> str:
+    """
+    Return a file path for ``text``: an absolute or relative path, or a package URL.
+
+    ``package://<package>/<relative path>`` resolves against the package's share directory
+    (``ament_index_python``); an empty string is the default description.
+    """
+    text = text.strip()
+    if not text:
+        return default_system_file()
+    if text.startswith(PACKAGE_URL):
+        rest = text[len(PACKAGE_URL):]
+        package, _, relative = rest.partition('/')
+        if not package or not relative:
+            raise DescriptionError('system_file', f'expected package://<package>/<path>, '
+                                                  f'got {text!r}')
+        parts = Path(relative).parts
+        if '..' in parts or Path(relative).is_absolute():
+            raise DescriptionError('system_file', f'the path in {text!r} must stay inside '
+                                                  'the package share directory')
+        return str(package_share(package) / relative)
+    return os.path.abspath(os.path.expanduser(text))
+
+
+def load_description(system_file: str, large_arm: str = '', small_arm: str = ''
+                     ) -> Tuple[Dict[Any, Any], System]:
+    """
+    Return ``(document, system)`` from a description file and optional inline sections.
+
+    ``large_arm``/``small_arm`` are YAML text (or a path to a YAML file) of that section,
+    either the section's mapping itself (``name``, ``joints``, ``tip``) or a mapping with the
+    single key ``large_arm``/``small_arm``; when non-empty they replace the section of the
+    file.  Raise :class:`DescriptionError` (field path in the message) on any problem.
+    """
+    path = resolve_path(system_file)
+    doc = read_document(path)
+    for key, text in zip(SECTIONS, (large_arm, small_arm)):
+        if not text or not text.strip():
+            continue
+        try:
+            section = read_document(text, what=key)
+        except DescriptionError as error:
+            raise DescriptionError(key, f'(inline parameter) {error}') from None
+        if set(section) == {key}:
+            section = section[key]
+        doc[key] = section
+    return doc, system_from_document(doc, source=path)
+
+
+def document_hash(doc: Any) -> str:
+    """Return the SHA-256 of the canonical JSON form of a description document."""
+    text = json.dumps(doc, sort_keys=True, default=str, separators=(',', ':'))
+    return hashlib.sha256(text.encode('utf-8')).hexdigest()
+
+
+def default_cache_dir() -> str:
+    """Return the per-user cache directory (``$XDG_CACHE_HOME`` or ``~/.cache``)."""
+    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
+    return os.path.join(base, PACKAGE)
+
+
+def _locate(blob: bytes, marker: bytes) -> Optional[int]:
+    """Return the only offset of ``marker`` in ``blob``, or None."""
+    first = blob.find(marker)
+    if first < 0 or blob.find(marker, first + 1) >= 0:
+        return None
+    return first
+
+
+class SerializedTemplate:
+    """
+    Publish a message type with fixed content except some float64 arrays and a stamp.
+
+    The message is serialized once by rclpy (``serialize_message``) with marker values; the
+    offsets of the marker bytes locate the float64 payloads (and the header stamp), so an
+    update writes numbers into a preallocated buffer and publishes bytes: no message
+    conversion per publish.  :attr:`ok` is False when the markers are not found uniquely
+    (another serialization), and the caller then publishes the message object instead.
+    """
+
+    def __init__(self, msg: Any, fields: Sequence[str], stamp: bool = False) -> None:
+        """Serialize ``msg`` with markers in the float64 ``fields`` (and the stamp)."""
+        from rclpy.serialization import serialize_message
+        self.msg = msg
+        self.views: Dict[str, np.ndarray] = {}
+        self._stamp_offset: Optional[int] = None
+        self.ok = False
+        markers = {}
+        for k, name in enumerate(fields):
+            size = len(getattr(msg, name))
+            marker = 1.0 + 1e-3 * k + np.arange(size) * 1e-6 + 0.123456789e-9
+            markers[name] = marker
+            setattr(msg, name, array.array('d', marker.tobytes()))
+        if stamp:
+            msg.header.stamp.sec = 0x2345_6789
+            msg.header.stamp.nanosec = 0x1A2B_3C4D
+        blob = serialize_message(msg)
+        self._buffer = bytearray(blob)
+        offsets = {}
+        for name, marker in markers.items():
+            offset = _locate(blob, marker.tobytes()) if marker.size else len(blob)
+            if offset is None:
+                return
+            offsets[name] = offset
+        if stamp:
+            sec = np.array([0x2345_6789], dtype='<i4').tobytes()
+            nanosec = np.array([0x1A2B_3C4D], dtype='<u4').tobytes()
+            offset = _locate(blob, sec + nanosec)
+            if offset is None:
+                return
+            self._stamp_offset = offset
+            self._stamp_view = np.frombuffer(self._buffer, dtype='<u4', count=2, offset=offset)
+        for name, marker in markers.items():
+            self.views[name] = np.frombuffer(self._buffer, dtype='<f8', count=marker.size,
+                                             offset=offsets[name])
+            setattr(msg, name, array.array('d', bytes(8 * marker.size)))
+        if stamp:
+            msg.header.stamp.sec = 0
+            msg.header.stamp.nanosec = 0
+        self.ok = True
+
+    def set_stamp(self, sec: int, nanosec: int) -> None:
+        """Write the header stamp."""
+        self._stamp_view[0] = sec & 0xFFFF_FFFF
+        self._stamp_view[1] = nanosec
+
+    def payload(self) -> bytes:
+        """Return the serialized message with the current numbers."""
+        return bytes(self._buffer)
+
+
+class ArrayMessage:
+    """
+    Hold a preallocated ``Float64MultiArray`` (layout built once) and its serialized form.
+
+    :meth:`fill` writes the numbers into the serialized buffer and returns the bytes to
+    publish (or, if the serialization could not be templated, the filled message object).
+    Matrices use ``dim = [rows, cols]``, vectors one dimension labelled ``label``.
+    """
+
+    def __init__(self, shape: Sequence[int], label: str = 'coordinates') -> None:
+        """Allocate the message for a vector (one size) or a matrix (rows, cols)."""
+        msg = Float64MultiArray()
+        if len(shape) == 1:
+            msg.layout.dim = [MultiArrayDimension(label=label, size=int(shape[0]),
+                                                  stride=int(shape[0]))]
+        else:
+            rows, cols = (int(s) for s in shape)
+            msg.layout.dim = [MultiArrayDimension(label='rows', size=rows, stride=rows * cols),
+                              MultiArrayDimension(label='cols', size=cols, stride=cols)]
+        msg.layout.data_offset = 0
+        count = int(np.prod(shape))
+        msg.data = array.array('d', bytes(8 * count))
+        self.shape = tuple(int(s) for s in shape)
+        self.template = SerializedTemplate(msg, ['data'])
+        self.msg = msg
+        self._view = (self.template.views['data'] if self.template.ok
+                      else np.frombuffer(msg.data, dtype=float))
+
+    def fill(self, values: np.ndarray) -> Any:
+        """Copy ``values`` (row-major) in and return what to publish (bytes or message)."""
+        np.copyto(self._view, np.reshape(values, -1))
+        return self.template.payload() if self.template.ok else self.msg
+
+
+class TimingStats:
+    """Keep the last ``capacity`` durations (seconds) for percentiles, and a total count."""
+
+    def __init__(self, capacity: int = 1 << 16) -> None:
+        """Allocate the ring buffer."""
+        self._values = np.zeros(capacity)
+        self.count = 0
+        self._mark = 0
+
+    def add(self, seconds: float) -> None:
+        """Record one duration."""
+        self._values[self.count % self._values.size] = seconds
+        self.count += 1
+
+    def _window(self, start: int) -> np.ndarray:
+        size = self._values.size
+        start = max(start, self.count - size)
+        if start >= self.count:
+            return self._values[:0]
+        idx = np.arange(start, self.count) % size
+        return self._values[idx]
+
+    def summary(self, since_mark: bool = False) -> Dict[str, Optional[float]]:
+        """Return ``{count, p50_ms, p99_ms, max_ms}`` of all kept (or since the last mark)."""
+        values = self._window(self._mark if since_mark else 0)
+        if not values.size:
+            return {'count': 0, 'p50_ms': None, 'p99_ms': None, 'max_ms': None}
+        p50, p99 = np.percentile(values, [50.0, 99.0])
+        return {'count': int(values.size), 'p50_ms': float(p50 * 1e3),
+                'p99_ms': float(p99 * 1e3), 'max_ms': float(values.max() * 1e3)}
+
+    def mark(self) -> None:
+        """Start a new window for ``summary(since_mark=True)``."""
+        self._mark = self.count
+
+
+def time_to_seconds(stamp) -> float:
+    """Return a ``builtin_interfaces/Time`` as float seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def run_node(factory: Callable[[], Any], name: str,
+             args: Optional[Sequence[str]] = None) -> int:
+    """
+    Run the node made by ``factory`` until SIGINT/SIGTERM; return the exit code.
+
+    0 after a signal, 1 when the node cannot start (the reason is logged), the code of a
+    ``SystemExit`` raised by a callback.  SIGINT does not raise ``KeyboardInterrupt`` in
+    the middle of a callback: rclpy's handler shuts the context down and the executor
+    returns (the Python handler it chains to only records the request).  A signal that
+    shuts the context down while the executor builds its wait set (rclpy then raises an
+    ``RCLError``) also counts as a clean stop.
+    """
+    import signal
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    requested = []
+
+    def request_stop(signum, frame) -> None:
+        requested.append(signum)
+
+    signal.signal(signal.SIGINT, request_stop)
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        try:
+            node = factory()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            raise
+        except Exception as error:  # noqa: B902 - report any startup failure, exit 1
+            if requested or not rclpy.ok():
+                return 0
+            rclpy.logging.get_logger(name).fatal(f'cannot start: {error}')
+            return 1
+        if not requested:
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except SystemExit as stop:
+        code = stop.code if isinstance(stop.code, int) else 1
+    except Exception:  # noqa: B902 - a signal during the executor's wait-set set-up
+        if rclpy.ok():
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,473 @@
+r"""
+Run the closed-loop demo: ``dynamics_node`` + ``sim_node`` + ``reference_node``.
+
+The three installed executables run as separate processes (each has its own interpreter,
+so the 1 kHz loop does not share a GIL), connected by remapping:
+
+.. code-block:: text
+
+    reference_node ~/reference --> /dynamics_node/reference
+    sim_node joint_states ------> dynamics_node (computed torque) --> /dynamics_node/commands
+    /dynamics_node/commands ----> sim_node ~/commands (RK4 plant, free-running)
+    /dynamics_node/computed_torque --> sim_node ~/efforts (RK4 plant, lockstep)
+
+By default the simulator runs in lockstep (one period of RK4 per answer, paired with its
+state by the stamp of ``~/computed_torque``, so the sampled loop is deterministic even on
+a busy machine; its simulated time is published on
+``/clock`` and the reference node follows it with ``use_sim_time``) and the dynamics node
+evaluates the law half a period ahead (``prediction_time``), which compensates the
+zero-order hold: without it the exact inverse dynamics of the undamped flexible arm
+slowly destabilises its modes at 1 kHz.  ``--realtime`` runs the simulator on the wall
+clock instead (commands act when they arrive).  ``--duration`` is simulated time.
+
+This process monitors the loop: it samples the reference it sees at every ``joint_states``
+stamp, prints the tracking error once a second and, at the end, a summary (RMS error per
+joint, update rate, compute time p50/p99 from ``/dynamics_node/describe``).  Exit code 0 on
+success (also when interrupted: Ctrl-C ends the run early with the summary so far), 1 if a
+process failed, 2 if ``--max-rms`` was exceeded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Dict, List, Optional, Sequence
+
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from serialdyn_ros.ros.common import config_path, CONFIGS, load_description, time_to_seconds
+from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
+
+#: Gains and simulation settings per embedded configuration (natural frequency sqrt(kp),
+#: critically damped kd = 2 sqrt(kp)).
+PRESETS: Dict[str, Dict[str, float]] = {
+    'mobile_manipulator': {'kp': 100.0, 'kd': 20.0, 'max_step': 5e-4},
+    'macro_micro': {'kp': 400.0, 'kd': 40.0, 'max_step': 5e-4},
+}
+DEFAULT_PRESET = {'kp': 100.0, 'kd': 20.0, 'max_step': 5e-4}
+STARTUP_TIMEOUT = 120.0
+STOP_TIMEOUT = 10.0
+
+
+def executable_dir() -> Path:
+    """Return the directory of the installed executables (lib/serialdyn_ros)."""
+    here = Path(sys.argv[0]).resolve().parent
+    if (here / 'dynamics_node').exists():
+        return here
+    from ament_index_python.packages import get_package_prefix
+    return Path(get_package_prefix('serialdyn_ros')) / 'lib' / 'serialdyn_ros'
+
+
+def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
+    """Parse the command line."""
+    parser = argparse.ArgumentParser(
+        prog='demo', description='Closed-loop computed-torque demo: dynamics_node, sim_node '
+                                 'and reference_node, with live tracking error.')
+    parser.add_argument('--config', default='mobile_manipulator',
+                        help='mobile_manipulator, macro_micro or a path to a description '
+                             'YAML (default: mobile_manipulator)')
+    parser.add_argument('--duration', type=float, default=20.0,
+                        help='seconds of tracking (default 20)')
+    parser.add_argument('--rate', type=float, default=1000.0,
+                        help='joint_states rate of the simulator in Hz (default 1000)')
+    parser.add_argument('--kp', type=float, default=None, help='proportional gain')
+    parser.add_argument('--kd', type=float, default=None, help='derivative gain')
+    parser.add_argument('--amplitude', type=float, default=None,
+                        help='reference amplitude bound for every joint (rad or m)')
+    parser.add_argument('--realtime', action='store_true',
+                        help='free-running simulator (commands act when they arrive) '
+                             'instead of lockstep')
+    parser.add_argument('--prediction', type=float, default=None,
+                        help='prediction_time of the dynamics node in seconds (default: '
+                             'half a period in lockstep, 0 with --realtime)')
+    parser.add_argument('--max-rms', type=float, default=None,
+                        help='exit with code 2 if any joint RMS error exceeds this')
+    parser.add_argument('--json', default=None,
+                        help='also write the summary as JSON to this file')
+    parser.add_argument('--verbose', action='store_true',
+                        help="show the nodes' own output instead of logging it to files")
+    args = parser.parse_args(argv)
+    if not args.duration > 0.0 or not args.rate > 0.0:
+        parser.error('--duration and --rate must be positive')
+    return args
+
+
+class Monitor(Node):
+    """Measure the tracking error of the actuated joints against the streamed reference."""
+
+    def __init__(self, joints: Sequence[str]) -> None:
+        """Subscribe to joint_states, the reference and /diagnostics."""
+        super().__init__('demo_monitor')
+        self.joints = tuple(joints)
+        self.tracker = ReferenceTracker(self.joints)
+        self.reference_seen = False
+        self.states = 0
+        self.sum_sq = np.zeros(len(self.joints))
+        self.count = 0
+        self.window_sq = np.zeros(len(self.joints))
+        self.window_max = np.zeros(len(self.joints))
+        self.window_count = 0
+        self.max_modal = 0.0
+        self.first_stamp: Optional[float] = None
+        self.updates_at_start = 0
+        self.windows: List[Dict[str, object]] = []
+        self.started: Optional[float] = None
+        self.units: List[tuple] = []
+        self.last_stamp = 0.0
+        self.diagnostics: Dict[str, Dict[str, str]] = {}
+        self._index: Optional[np.ndarray] = None
+        self._modal: Optional[np.ndarray] = None
+        self.create_subscription(JointState, 'joint_states', self.joint_states_callback,
+                                 qos_profile_sensor_data)
+        self.create_subscription(JointTrajectory, '/dynamics_node/reference',
+                                 self.reference_callback, 10)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics_callback,
+                                 10)
+        self.describe_client = self.create_client(Trigger, '/dynamics_node/describe')
+
+    def reference_callback(self, msg: JointTrajectory) -> None:
+        """Keep the reference exactly as the dynamics node receives it."""
+        points = msg.points
+        try:
+            self.tracker.add(
+                msg.joint_names, time_to_seconds(msg.header.stamp),
+                [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in points],
+                [p.positions for p in points], [p.velocities for p in points],
+                [p.accelerations for p in points])
+            self.reference_seen = True
+        except TrajectoryError as error:
+            self.get_logger().warning(f'unusable reference: {error}')
+
+    def joint_states_callback(self, msg: JointState) -> None:
+        """Accumulate the squared error at the state's stamp."""
+        self.states += 1
+        if self._index is None:
+            names = list(msg.name)
+            if not all(j in names for j in self.joints):
+                return
+            self._index = np.array([names.index(j) for j in self.joints])
+            self._modal = np.array([i for i, n in enumerate(names) if n not in self.joints],
+                                   dtype=int)
+        if not self.reference_seen:
+            return
+        q = np.asarray(msg.position, dtype=float)
+        stamp = time_to_seconds(msg.header.stamp)
+        if self.first_stamp is None:
+            self.first_stamp = stamp
+        elif stamp <= self.last_stamp:
+            return
+        self.last_stamp = stamp
+        desired = self.tracker.sample(stamp)[0]
+        error = q[self._index] - desired
+        self.sum_sq += error * error
+        self.window_sq += error * error
+        self.window_max = np.maximum(self.window_max, np.abs(error))
+        self.count += 1
+        self.window_count += 1
+        if self._modal.size:
+            self.max_modal = max(self.max_modal, float(np.max(np.abs(q[self._modal]))))
+
+    def diagnostics_callback(self, msg: DiagnosticArray) -> None:
+        """Keep the latest key/values of the dynamics node's statuses."""
+        for status in msg.status:
+            if status.name.startswith('dynamics_node'):
+                key = status.name.split(': ', 1)[-1]
+                self.diagnostics[key] = {kv.key: kv.value for kv in status.values}
+                self.diagnostics[key]['_message'] = status.message
+
+    def take_window(self) -> tuple:
+        """Return (RMS, max) per joint since the last call and reset the window."""
+        count = max(self.window_count, 1)
+        rms = np.sqrt(self.window_sq / count)
+        peak = self.window_max.copy()
+        self.window_sq[:] = 0.0
+        self.window_max[:] = 0.0
+        self.window_count = 0
+        return rms, peak
+
+    def rms(self) -> np.ndarray:
+        """Return the RMS error per joint over the whole run."""
+        return np.sqrt(self.sum_sq / max(self.count, 1))
+
+
+def _start(executable: Path, arguments: List[str], log_dir: Path, verbose: bool):
+    name = executable.name
+    if verbose:
+        out = None
+    else:
+        out = open(log_dir / f'{name}.log', 'w')
+    process = subprocess.Popen([str(executable)] + arguments, stdout=out,
+                               stderr=subprocess.STDOUT if out else None,
+                               env=dict(os.environ))
+    if out is not None:
+        out.close()
+    return process
+
+
+def _stop(processes: Dict[str, subprocess.Popen]) -> Dict[str, Optional[int]]:
+    for process in processes.values():
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + STOP_TIMEOUT
+    codes = {}
+    for name, process in processes.items():
+        try:
+            codes[name] = process.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            process.kill()
+            codes[name] = process.wait()
+    return codes
+
+
+def _tail(path: Path, lines: int = 15) -> str:
+    try:
+        return '\n'.join(path.read_text(errors='replace').splitlines()[-lines:])
+    except OSError:
+        return ''
+
+
+def _unit(joint_type: str) -> tuple:
+    return ('mm', 1e3) if joint_type == 'prismatic' else ('mrad', 1e3)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the three nodes, monitor the loop for ``args.duration`` s, print a summary."""
+    config = args.config
+    preset = PRESETS.get(config, DEFAULT_PRESET)
+    system_file = config_path(config) if config in CONFIGS else os.path.abspath(config)
+    _, system = load_description(system_file)
+    joints = [j.name for j in system.large_arm.joints + system.small_arm.joints]
+    types = {j.name: j.type for j in system.large_arm.joints + system.small_arm.joints}
+    kp = args.kp if args.kp is not None else preset['kp']
+    kd = args.kd if args.kd is not None else preset['kd']
+    bindir = executable_dir()
+    for name in ('dynamics_node', 'sim_node', 'reference_node'):
+        if not (bindir / name).exists():
+            print(f'[demo] error: {bindir / name} is missing; build with colcon first',
+                  file=sys.stderr)
+            return 1
+    log_dir = Path(tempfile.mkdtemp(prefix='serialdyn-demo-'))
+    common = ['-p', f'system_file:={system_file}']
+    reference_args = ['--ros-args', *common, '-r', '~/reference:=/dynamics_node/reference',
+                      '-p', f'use_sim_time:={"false" if args.realtime else "true"}']
+    if args.amplitude is not None:
+        reference_args += ['-p', f'amplitude:=[{float(args.amplitude)}]']
+    prediction = args.prediction
+    if prediction is None:
+        prediction = 0.0 if args.realtime else 0.5 / args.rate
+    commands = {
+        'dynamics_node': ['--ros-args', *common, '-p', f'kp:=[{float(kp)}]',
+                          '-p', f'kd:=[{float(kd)}]',
+                          '-p', f'prediction_time:={float(prediction)}'],
+        'sim_node': ['--ros-args', *common, '-p', f'rate:={float(args.rate)}',
+                     '-p', f'max_step:={preset["max_step"]}',
+                     '-p', f'lockstep:={"false" if args.realtime else "true"}',
+                     '-p', f'publish_clock:={"false" if args.realtime else "true"}',
+                     '-r', '~/commands:=/dynamics_node/commands',
+                     '-r', '~/efforts:=/dynamics_node/computed_torque'],
+        'reference_node': reference_args,
+    }
+    mode = 'free-running' if args.realtime else 'lockstep'
+    if args.realtime and system.large_arm.modal_names + system.small_arm.modal_names:
+        print('[demo] warning: free-running with flexible links: the exact inverse dynamics '
+              'of undamped modes is not robust to the transport delay and the zero-order '
+              'hold (the modes can grow); prefer the default lockstep mode', file=sys.stderr)
+    print(f'[demo] {system.name}: joints {", ".join(joints)}; kp={kp:g} kd={kd:g}, '
+          f'prediction {prediction * 1e3:g} ms; sim {args.rate:g} Hz {mode}; '
+          f'logs in {log_dir}', flush=True)
+    processes: Dict[str, subprocess.Popen] = {}
+    rclpy.init()
+    monitor = Monitor(joints)
+    executor = SingleThreadedExecutor()
+    executor.add_node(monitor)
+    code = 0
+    try:
+        for name in ('dynamics_node', 'sim_node'):
+            processes[name] = _start(bindir / name, commands[name], log_dir, args.verbose)
+        code = _wait_commanding(monitor, executor, processes, log_dir)
+        if code == 0:
+            processes['reference_node'] = _start(bindir / 'reference_node',
+                                                 commands['reference_node'], log_dir,
+                                                 args.verbose)
+            code = _monitor(args, monitor, executor, processes, joints, types, log_dir)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        print('[demo] interrupted', flush=True)
+        code = 0
+        if monitor.started is not None and monitor.count:
+            _summary(args, monitor, None, joints, monitor.units,
+                     time.monotonic() - monitor.started)
+    finally:
+        codes = _stop(processes)
+        bad = {n: c for n, c in codes.items() if c not in (0, None)}
+        if bad and code == 0:
+            print(f'[demo] error: processes exited with {bad}; logs in {log_dir}',
+                  file=sys.stderr)
+            code = 1
+        executor.shutdown()
+        monitor.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def _failed(processes: Dict[str, subprocess.Popen], log_dir: Path) -> Optional[str]:
+    for name, process in processes.items():
+        if process.poll() is not None:
+            return (f'{name} exited with code {process.returncode}:\n'
+                    + _tail(log_dir / f'{name}.log'))
+    return None
+
+
+def _describe(monitor: Monitor, executor, timeout: float = 5.0) -> Optional[dict]:
+    """Return the ``/dynamics_node/describe`` document, or None."""
+    if not monitor.describe_client.service_is_ready():
+        return None
+    future = monitor.describe_client.call_async(Trigger.Request())
+    executor.spin_until_future_complete(future, timeout_sec=timeout)
+    result = future.result() if future.done() else None
+    if result is None or not result.success:
+        return None
+    return json.loads(result.message)
+
+
+def _wait_commanding(monitor: Monitor, executor, processes, log_dir) -> int:
+    """Wait until the simulator publishes and the dynamics node commands it."""
+    deadline = time.monotonic() + STARTUP_TIMEOUT
+    while True:
+        executor.spin_once(timeout_sec=0.2)
+        failure = _failed(processes, log_dir)
+        if failure:
+            print(f'[demo] error: {failure}', file=sys.stderr)
+            return 1
+        if time.monotonic() > deadline:
+            print('[demo] error: the dynamics node did not start commanding within '
+                  f'{STARTUP_TIMEOUT:.0f} s; logs in {log_dir}', file=sys.stderr)
+            return 1
+        if monitor.states:
+            described = _describe(monitor, executor)
+            if described and described['statistics'].get('commanding'):
+                return 0
+
+
+def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir) -> int:
+    deadline = time.monotonic() + STARTUP_TIMEOUT
+    while not (monitor.reference_seen and monitor.count > 0):
+        executor.spin_once(timeout_sec=0.1)
+        failure = _failed(processes, log_dir)
+        if failure:
+            print(f'[demo] error: {failure}', file=sys.stderr)
+            return 1
+        if time.monotonic() > deadline:
+            print('[demo] error: the loop did not start within '
+                  f'{STARTUP_TIMEOUT:.0f} s; logs in {log_dir}', file=sys.stderr)
+            return 1
+    monitor.sum_sq[:] = 0.0
+    monitor.count = 0
+    monitor.first_stamp = None
+    monitor.take_window()
+    described = _describe(monitor, executor) or {}
+    monitor.updates_at_start = described.get('statistics', {}).get('updates', 0)
+    start = time.monotonic()
+    wall_limit = start + 3.0 * args.duration + 60.0
+    next_print = start + 1.0
+    units = [_unit(types[j]) for j in joints]
+    monitor.started, monitor.units = start, units
+    print('[demo] tracking; error per second (RMS / max):', flush=True)
+    while True:
+        now = time.monotonic()
+        simulated = monitor.last_stamp - (monitor.first_stamp or monitor.last_stamp)
+        if simulated >= args.duration:
+            break
+        if now > wall_limit:
+            print(f'[demo] warning: stopped after {now - start:.0f} s of wall time '
+                  f'({simulated:.1f} s simulated)', file=sys.stderr)
+            break
+        executor.spin_once(timeout_sec=max(0.0, min(next_print - now, 0.1)))
+        failure = _failed(processes, log_dir)
+        if failure:
+            print(f'[demo] error: {failure}', file=sys.stderr)
+            return 1
+        if time.monotonic() >= next_print:
+            next_print += 1.0
+            rms, peak = monitor.take_window()
+            controller = monitor.diagnostics.get('controller', {})
+            parts = [f'{j} {r * s:.3g}/{p * s:.3g} {u}'
+                     for j, r, p, (u, s) in zip(joints, rms, peak, units)]
+            simulated = monitor.last_stamp - (monitor.first_stamp or monitor.last_stamp)
+            monitor.windows.append({'t': simulated, 'rms': [float(v) for v in rms],
+                                    'max': [float(v) for v in peak]})
+            print(f'[demo] t={simulated:5.1f} s  ' + '  '.join(parts)
+                  + f'  | {controller.get("update_rate_hz", "?")} Hz, compute p50 '
+                  f'{controller.get("compute_ms_p50", "?")} ms', flush=True)
+    return _summary(args, monitor, executor, joints, units, time.monotonic() - start)
+
+
+def _summary(args, monitor: Monitor, executor, joints, units, wall: float) -> int:
+    rms = monitor.rms()
+    elapsed = monitor.last_stamp - (monitor.first_stamp or monitor.last_stamp)
+    described = (_describe(monitor, executor, timeout=10.0) if executor is not None
+                 else None) or {}
+    stats = described.get('statistics', {})
+    compute = stats.get('compute_ms', {})
+    updates = stats.get('updates')
+    update_rate = ((updates - monitor.updates_at_start) / wall
+                   if isinstance(updates, int) and wall > 0 else None)
+    rate = monitor.count / wall if wall > 0 else 0.0
+    print(f'[demo] summary over {elapsed:.1f} s simulated in {wall:.1f} s '
+          f'({monitor.count} joint_states, {rate:.0f} Hz of wall time at the monitor):')
+    for j, r, (u, s) in zip(joints, rms, units):
+        print(f'[demo]   {j:<20s} RMS error {r * s:10.4g} {u}')
+    if monitor.max_modal > 0.0:
+        print(f'[demo]   largest modal coordinate |q_f| {monitor.max_modal:.4g}')
+    print(f'[demo]   dynamics_node: {_fmt(update_rate)} updates/s while tracking '
+          f'({updates} in all), compute time per update p50 {_fmt(compute.get("p50_ms"))} '
+          f'ms, p99 {_fmt(compute.get("p99_ms"))} ms, max {_fmt(compute.get("max_ms"))} ms',
+          flush=True)
+    summary = {'config': args.config, 'duration': elapsed, 'wall_seconds': wall,
+               'samples': monitor.count,
+               'monitor_rate_hz': rate,
+               'rms': {j: float(r) for j, r in zip(joints, rms)},
+               'max_modal': monitor.max_modal, 'update_rate_hz': update_rate,
+               'windows': monitor.windows,
+               'dynamics_node': stats}
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary, indent=1))
+    if not monitor.count or not np.all(np.isfinite(rms)):
+        print('[demo] error: no valid tracking samples', file=sys.stderr)
+        return 1
+    if args.max_rms is not None and float(np.max(rms)) > args.max_rms:
+        print(f'[demo] error: RMS error {float(np.max(rms)):.4g} > --max-rms {args.max_rms}',
+              file=sys.stderr)
+        return 2
+    return 0
+
+
+def _fmt(value) -> str:
+    if isinstance(value, (int, float)) and math.isfinite(value):
+        return f'{value:.3g}'
+    return '?'
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the demo (see ``demo --help``)."""
+    args = parse_args(argv if argv is not None else sys.argv[1:])
+    return run(args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

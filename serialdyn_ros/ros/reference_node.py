@@ -1,0 +1,166 @@
+r"""
+ROS 2 node ``reference_node``: stream a smooth test trajectory for every actuated joint.
+
+The trajectory is :class:`serialdyn_ros.ros.reference.SineReference` (sums of sines under a
+quintic ramp, :math:`|q_d - c| \le A`) about the center ``c``: the ``center`` parameter, or
+the first measured positions from ``joint_states``.  Its time starts ``start_delay``
+seconds after the first publication (with ``use_sim_time``, once ``/clock`` has been
+received), so that every consumer has the stream before the motion starts.  At ``rate`` Hz
+the node publishes on ``~/reference`` (remap it to ``/dynamics_node/reference``) a
+``JointTrajectory`` whose
+points, ``point_spacing`` apart, cover ``[stamp, stamp + lead + horizon]`` with positions,
+velocities and accelerations; the stamp is ``lead`` seconds in the past so that the
+consumer never samples before the first point.
+
+Joints come from ``joints`` or, by default, every joint of the description (they are the
+actuated joints); the default amplitude is 0.2 m for prismatic and 0.3 rad for revolute
+joints.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence
+
+from builtin_interfaces.msg import Duration
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from serialdyn_ros.ros.common import default_system_file, load_description, run_node
+from serialdyn_ros.ros.reference import SineReference
+
+NODE_NAME = 'reference_node'
+DEFAULT_AMPLITUDE = {'prismatic': 0.2, 'revolute': 0.3}
+
+
+class ReferenceNode(Node):
+    """Publish a sum-of-sines trajectory for the actuated joints."""
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs) -> None:
+        """Declare the parameters, read the joints, wait for the center if needed."""
+        super().__init__(node_name, **kwargs)
+
+        def desc(text: str, dynamic: bool = False):
+            return ParameterDescriptor(description=text, read_only=True,
+                                       dynamic_typing=dynamic)
+
+        self.declare_parameter('system_file', default_system_file(), desc(
+            'System description YAML: its joints are the actuated joints.'))
+        self.declare_parameter('large_arm', '', desc('Inline YAML replacing large_arm.'))
+        self.declare_parameter('small_arm', '', desc('Inline YAML replacing small_arm.'))
+        self.declare_parameter('joints', [], desc(
+            'Joints to move ([] = every joint of the description).', True))
+        self.declare_parameter('amplitude', [], desc(
+            'Amplitude bound per joint or one for all ([] = 0.2 m prismatic, 0.3 rad '
+            'revolute).', True))
+        self.declare_parameter('center', [], desc(
+            'Center positions per joint ([] = the first measured joint_states).', True))
+        self.declare_parameter('base_frequency', 0.2, desc('Lowest frequency in Hz.', True))
+        self.declare_parameter('ramp_time', 2.0, desc('Seconds of the smooth start.', True))
+        self.declare_parameter('start_delay', 0.5, desc(
+            'Seconds between the first message and the start of the motion (so that every '
+            'consumer holds the center before it moves).', True))
+        self.declare_parameter('rate', 20.0, desc('Publishing rate in Hz.', True))
+        self.declare_parameter('horizon', 1.0, desc(
+            'Seconds ahead covered by a message (how long the stream may stall).', True))
+        self.declare_parameter('lead', 0.25, desc(
+            'Seconds before now covered by a message (>= how far the state stamps may lag).',
+            True))
+        self.declare_parameter('point_spacing', 0.01, desc('Seconds between points.', True))
+        _, system = load_description(self.get_parameter('system_file').value,
+                                     self.get_parameter('large_arm').value,
+                                     self.get_parameter('small_arm').value)
+        all_joints = system.large_arm.joints + system.small_arm.joints
+        types = {j.name: j.type for j in all_joints}
+        joints = list(self.get_parameter('joints').value) or [j.name for j in all_joints]
+        unknown = [j for j in joints if j not in types]
+        if unknown:
+            raise ValueError(f'joints: {", ".join(unknown)} are not joints of '
+                             f'{system.name!r} ({", ".join(types)})')
+        self.joints = joints
+        amplitude = [float(a) for a in self.get_parameter('amplitude').value]
+        self._amplitude = amplitude or [DEFAULT_AMPLITUDE[types[j]] for j in joints]
+        spacing = float(self.get_parameter('point_spacing').value)
+        horizon = float(self.get_parameter('horizon').value)
+        self._lead = float(self.get_parameter('lead').value)
+        rate = float(self.get_parameter('rate').value)
+        if not (spacing > 0.0 and horizon > 0.0 and self._lead >= 0.0 and rate > 0.0):
+            raise ValueError('point_spacing, horizon and rate must be > 0, lead >= 0')
+        count = int(math.ceil((self._lead + horizon) / spacing)) + 1
+        self._offsets = np.arange(count) * spacing
+        self._generator: Optional[SineReference] = None
+        self._t0: Optional[float] = None
+        self._pub = self.create_publisher(JointTrajectory, '~/reference',
+                                          QoSProfile(depth=10,
+                                                     reliability=ReliabilityPolicy.RELIABLE))
+        center = [float(c) for c in self.get_parameter('center').value]
+        if center:
+            self._start(center)
+        else:
+            self._sub = self.create_subscription(JointState, 'joint_states',
+                                                 self.joint_states_callback,
+                                                 qos_profile_sensor_data)
+            self.get_logger().info('waiting for joint_states to center the trajectory')
+        self.create_timer(1.0 / rate, self.publish_callback)
+
+    def _start(self, center: Sequence[float]) -> None:
+        self._generator = SineReference(center, self._amplitude,
+                                        float(self.get_parameter('base_frequency').value),
+                                        float(self.get_parameter('ramp_time').value))
+        self._t0 = None
+        self.get_logger().info('streaming the reference for ' + ', '.join(
+            f'{j} (center {c:.4g}, amplitude {a:.3g})'
+            for j, c, a in zip(self.joints, self._generator.center,
+                               self._generator.amplitude)))
+
+    def joint_states_callback(self, msg: JointState) -> None:
+        """Center the trajectory on the first measured positions of all the joints."""
+        if self._generator is not None:
+            return
+        known = dict(zip(msg.name, msg.position))
+        self._seen = {**getattr(self, '_seen', {}), **known}
+        if all(j in self._seen for j in self.joints):
+            center = [float(self._seen[j]) for j in self.joints]
+            if all(math.isfinite(c) for c in center):
+                self._start(center)
+                self.destroy_subscription(self._sub)
+
+    def publish_callback(self) -> None:
+        """Publish the next window of trajectory points."""
+        if self._generator is None:
+            return
+        now = self.get_clock().now().nanoseconds * 1e-9
+        if now == 0.0:
+            return              # use_sim_time and no /clock yet
+        if self._t0 is None:
+            self._t0 = now + float(self.get_parameter('start_delay').value)
+        start = now - self._lead
+        times = start + self._offsets
+        pos, vel, acc = self._generator.sample(times - self._t0)
+        msg = JointTrajectory()
+        msg.header.stamp = Time(nanoseconds=int(round(start * 1e9))).to_msg()
+        msg.joint_names = list(self.joints)
+        points = []
+        for k, offset in enumerate(self._offsets):
+            nanos = int(round(offset * 1e9))
+            points.append(JointTrajectoryPoint(
+                positions=pos[k].tolist(), velocities=vel[k].tolist(),
+                accelerations=acc[k].tolist(),
+                time_from_start=Duration(sec=nanos // 1_000_000_000,
+                                         nanosec=nanos % 1_000_000_000)))
+        msg.points = points
+        self._pub.publish(msg)
+
+
+def main(args: Optional[Sequence[str]] = None) -> int:
+    """Run the node until SIGINT/SIGTERM (exit code 0); 1 if it cannot start."""
+    return run_node(ReferenceNode, NODE_NAME, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,137 @@
+"""
+Check the plant integrator (serialdyn_ros.core.simulate).
+
+Independent routes: with zero efforts the total energy from ``NumericModel.energies`` (a
+separately compiled ``T + V_g + V_e``) must stay constant; a solution must match one with
+a much finer step and show RK4's fourth-order convergence; the static deflection must zero
+the modal rows of the generalized forces; holding the gravity torque keeps the plant still.
+"""
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+
+import ros_helpers
+from serialdyn_ros.core.simulate import (
+    Plant, predict_state, rk4_step, simulate, static_modes, taylor_prediction)
+
+
+@pytest.fixture(scope='module', params=('case51', 'case52'))
+def model(request):
+    """Return a compiled model of the rigid (5.1) and flexible (5.2) case studies."""
+    return ros_helpers.numeric(request.param)
+
+
+def _free(model):
+    return ~np.any(model.input_matrix() != 0.0, axis=1)
+
+
+def _state(model, seed):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-0.5, 0.5, model.size)
+    qd = rng.uniform(-0.5, 0.5, model.size)
+    free = _free(model)
+    q[free] *= 0.02
+    qd[free] *= 0.1
+    return q, qd
+
+
+def test_energy_is_conserved_without_efforts(model):
+    """T + V_g + V_e drifts by < 1e-6 of |T| + |V_g| + |V_e| over 1 s at a 1 ms step."""
+    q0, qd0 = _state(model, 21)
+    plant = Plant(model, q0, qd0, max_step=1e-3)
+    energy0 = plant.energy()
+    scale = sum(abs(e) for e in model.energies(q0, qd0)) + 1.0
+    for _ in range(10):
+        plant.advance(0.1)
+        assert abs(plant.energy() - energy0) < 1e-6 * scale
+    assert plant.time == pytest.approx(1.0)
+
+
+def test_matches_a_finer_step_with_fourth_order_convergence(model):
+    """Halving the step shrinks the error (against a 16x finer run) by about 2^4."""
+    q0, qd0 = _state(model, 23)
+    tau = np.random.default_rng(2).uniform(-1.0, 1.0, len(model.actuated))
+    reference, _ = simulate(model, q0, qd0, 0.5, 1e-3 / 16, tau)
+    errors = []
+    for step in (1e-3, 5e-4):
+        q, _ = simulate(model, q0, qd0, 0.5, step, tau)
+        errors.append(np.max(np.abs(q - reference)))
+    assert errors[0] < 1e-4
+    assert 8.0 < errors[0] / errors[1] < 32.0
+
+
+def test_rk4_step_on_a_linear_oscillator():
+    """One RK4 step of x' = A x equals the degree-4 Taylor polynomial of exp(A h) x."""
+    A = np.array([[0.0, 1.0], [-4.0, 0.0]])
+    x = np.array([1.0, 0.5])
+    h = 0.1
+    expected = x.copy()
+    term = x.copy()
+    for k in range(1, 5):
+        term = (A @ term) * h / k
+        expected = expected + term
+    assert_allclose(rk4_step(lambda y: A @ y, x, h), expected, rtol=1e-14)
+
+
+def test_static_modes_zero_the_modal_forces(model):
+    """At the static deflection the modal rows of K q + G vanish; joints stay put."""
+    q0 = np.random.default_rng(4).uniform(-1.0, 1.0, model.size)
+    q = static_modes(model, q0)
+    free = _free(model)
+    assert_allclose(q[~free], q0[~free])
+    forces = model.generalized_forces(q, np.zeros(model.size))
+    assert_allclose(forces[free], 0.0, atol=1e-9)
+
+
+def test_holding_torque_keeps_the_plant_at_rest(model):
+    """With tau = B_r^-1 (K q + G)_r at the static deflection nothing moves."""
+    q = static_modes(model, np.random.default_rng(6).uniform(-1.0, 1.0, model.size))
+    forces = model.generalized_forces(q, np.zeros(model.size))
+    tau = np.linalg.lstsq(model.input_matrix(), forces, rcond=None)[0]
+    plant = Plant(model, q, None, max_step=1e-3)
+    plant.set_efforts(tau)
+    plant.advance(0.5)
+    assert_allclose(plant.q, q, atol=1e-9)
+    assert_allclose(plant.qd, 0.0, atol=1e-9)
+
+
+def test_bad_inputs_are_refused(model):
+    """Wrong sizes, non-finite efforts and a non-positive step raise ValueError."""
+    with pytest.raises(ValueError, match='max_step'):
+        Plant(model, max_step=0.0)
+    with pytest.raises(ValueError, match='q0 must have'):
+        Plant(model, q0=[0.0])
+    plant = Plant(model)
+    with pytest.raises(ValueError, match='finite'):
+        plant.set_efforts([float('nan')] * len(model.actuated))
+
+
+def test_prediction_is_one_accurate_rk4_step(model):
+    """predict_state has a fifth-order local error (against a fine run); h = 0 is identity."""
+    q0, qd0 = _state(model, 31)
+    tau = np.random.default_rng(8).uniform(-1.0, 1.0, len(model.actuated))
+    errors = []
+    for horizon in (4e-3, 2e-3):
+        fine_q, _ = simulate(model, q0, qd0, horizon, horizon / 64, tau)
+        q, _ = predict_state(model, q0, qd0, tau, horizon)
+        errors.append(np.max(np.abs(q - fine_q)))
+    assert errors[0] < 1e-6
+    assert errors[0] / errors[1] > 16.0
+    q, qd = predict_state(model, q0, qd0, tau, 0.0)
+    assert_allclose(q, q0)
+    assert_allclose(qd, qd0)
+
+
+def test_taylor_prediction_is_third_order(model):
+    """The second-order prediction converges at least as O(h^3) to a fine simulation."""
+    q0, qd0 = _state(model, 33)
+    tau = np.random.default_rng(9).uniform(-1.0, 1.0, len(model.actuated))
+    qdd0 = model.forward_dynamics(q0, qd0, tau)
+    errors = []
+    for horizon in (4e-3, 2e-3):
+        fine_q, fine_qd = simulate(model, q0, qd0, horizon, horizon / 64, tau)
+        q, qd = taylor_prediction(q0, qd0, qdd0, horizon)
+        errors.append(np.max(np.abs(q - fine_q)))
+    assert errors[0] < 1e-4
+    assert errors[0] / errors[1] > 6.0
