@@ -17,6 +17,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         (os.path.join('share', package_name, 'config'), sorted(glob('config/*.yaml'))),
         (os.path.join('share', package_name, 'config', 'urdf'), sorted(glob('config/urdf/*'))),
+        (os.path.join('share', package_name, 'config', 'ros2_control'),
+         sorted(glob('config/ros2_control/*.yaml'))),
         (os.path.join('share', package_name, 'launch'), sorted(glob('launch/*.launch.py'))),
     ],
     install_requires=['setuptools'],
