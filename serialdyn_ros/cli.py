@@ -161,14 +161,19 @@ def parse_numbers(words: Optional[Sequence[str]], option: str) -> Optional[List[
     for word in words:
         for item in word.split(','):
             item = item.strip()
-            try:
-                value = float(item)
-            except ValueError:
-                raise CliError(f'{option}: {item!r} is not a number') from None
-            if not math.isfinite(value):
-                raise CliError(f'{option}: {item!r} is not a finite number')
-            values.append(value)
+            values.append(_finite_number(item, f'{option}: {item!r}'))
     return values
+
+
+def _finite_number(text: str, what: str) -> float:
+    """Return ``text`` as a finite float; ``what`` starts the error message."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise CliError(f'{what} is not a number') from None
+    if not math.isfinite(value):
+        raise CliError(f'{what} is not a finite number')
+    return value
 
 
 def state_vector(words: Optional[Sequence[str]], option: str,
@@ -197,13 +202,7 @@ def parse_settings(items: Optional[Sequence[Sequence[str]]],
             if name not in parameters:
                 known = ', '.join(sorted(parameters)) or 'none'
                 raise CliError(f'--set: unknown parameter {name!r} (parameters: {known})')
-            try:
-                value = float(text)
-            except ValueError:
-                raise CliError(f'--set: {name}={text!r} is not a number') from None
-            if not math.isfinite(value):
-                raise CliError(f'--set: {name}={text!r} is not a finite number')
-            values[name] = value
+            values[name] = _finite_number(text, f'--set: {name}={text!r}')
     return values
 
 
