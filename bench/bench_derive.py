@@ -126,9 +126,9 @@ def derivation_rows(names, rounds):
                      f'{t_direct / t_scratch:.2f}× faster', 'context'))
         profile.append(
             f'- {label}: direct = {common.fmt_time(t_direct)} of which its Christoffel C '
-            f'{common.fmt_time(t_direct_c)}; cached compose = {common.fmt_time(t_cached)} of '
-            f'which recomputing C_L and C_S (not carried by ArmModel) '
-            f'{common.fmt_time(t_arm_c)} ({100 * t_arm_c / t_cached:.0f} %).')
+            f'{common.fmt_time(t_direct_c)}; cached compose = {common.fmt_time(t_cached)} '
+            f'(the arms\' own C_L and C_S, {common.fmt_time(t_arm_c)} to derive, are computed '
+            f'once and kept on the arm models, so they are not part of it).')
     return rows, profile
 
 
