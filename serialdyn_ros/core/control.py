@@ -127,6 +127,9 @@ class InverseDynamicsSolver:
         if self._separable and not np.array_equal(B_r, np.eye(r.size)):
             self._check_condition(np.linalg.cond(B_r), 'the actuated rows of B')
             self._B_r_inv = np.linalg.inv(B_r)
+        # Every coordinate actuated, in order, B = 1: tau = M a_r + h (the common rigid case).
+        self._identity = (self._separable and self._B_r_inv is None and not self.f.size
+                          and np.array_equal(r, np.arange(size)))
 
     def _check_condition(self, value: float, what: str) -> None:
         if not np.isfinite(value) or value > self.max_condition:
@@ -152,6 +155,9 @@ class InverseDynamicsSolver:
         if cond == float('inf'):
             raise SingularityError('M is not positive definite; refusing to compute efforts')
         self._check_condition(cond, 'M')
+        if self._identity:
+            return InverseDynamics(tau=M @ a_r + h, qdd=np.array(a_r, dtype=float),
+                                   condition=cond)
         r, f = self.r, self.f
         qdd = np.empty(self.size)
         qdd[r] = a_r

@@ -83,7 +83,7 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
                         help='mobile_manipulator, macro_micro or a path to a description '
                              'YAML (default: mobile_manipulator)')
     parser.add_argument('--duration', type=float, default=20.0,
-                        help='seconds of tracking (default 20)')
+                        help='simulated seconds of tracking (default 20)')
     parser.add_argument('--rate', type=float, default=1000.0,
                         help='joint_states rate of the simulator in Hz (default 1000)')
     parser.add_argument('--kp', type=float, default=None, help='proportional gain')
@@ -100,11 +100,17 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
                         help='exit with code 2 if any joint RMS error exceeds this')
     parser.add_argument('--json', default=None,
                         help='also write the summary as JSON to this file')
+    parser.add_argument('--domain-id', type=int, default=None,
+                        help='ROS_DOMAIN_ID of the demo graph (default: inherited); use a '
+                             'domain of its own on a shared machine, since stray nodes of the '
+                             'same names (dynamics_node, joint_states) disturb the loop')
     parser.add_argument('--verbose', action='store_true',
                         help="show the nodes' own output instead of logging it to files")
     args = parser.parse_args(argv)
     if not args.duration > 0.0 or not args.rate > 0.0:
         parser.error('--duration and --rate must be positive')
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        parser.error('--domain-id must be in 0..232')
     return args
 
 
@@ -292,6 +298,8 @@ def run(args: argparse.Namespace) -> int:
           f'prediction {prediction * 1e3:g} ms; sim {args.rate:g} Hz {mode}; '
           f'logs in {log_dir}', flush=True)
     processes: Dict[str, subprocess.Popen] = {}
+    if args.domain_id is not None:
+        os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     rclpy.init()
     monitor = Monitor(joints)
     executor = SingleThreadedExecutor()

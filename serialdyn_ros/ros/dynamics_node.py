@@ -32,13 +32,18 @@ Conventions (also in the README):
 * Modal coordinates never received are 0; a message without velocities counts as zero
   velocity (reported in ``/diagnostics``).  Bad messages are skipped and counted.
 * Nothing is published until every actuated joint has been received.  The terms are
-  computed and published only on the topics that have a subscriber.  When any actuated
-  joint has not been updated for ``state_timeout`` seconds the node publishes one zero
-  command (``~/commands`` all zero and ``~/computed_torque`` with zero efforts), then
-  nothing until fresh joint states arrive; ``/diagnostics`` reports the stale joints.
+  computed and published only on the topics that have a subscriber (checked at 20 Hz).
+  When any actuated joint has not been updated for ``state_timeout`` seconds the node
+  publishes one zero command (``~/commands`` all zero and ``~/computed_torque`` with zero
+  efforts), then nothing until fresh joint states arrive; ``/diagnostics`` reports the
+  stale joints.
 * The reference is sampled at the ``joint_states`` stamp (the node clock when it is 0); a
   trajectory with a zero stamp starts when it is received.  Before any reference the node
   holds the first complete measured configuration.
+* With ``prediction_time`` > 0 the law uses the state predicted that far ahead (second
+  order, under the last efforts) and the reference at the stamp plus that time, which
+  compensates the zero-order hold of a sampled loop; the terms are those of the measured
+  state.
 * ``~/reload`` and ``~/export`` are served by a helper node ``<name>_worker`` in its own
   thread (so that deriving or printing never blocks the joint-state callback); the new
   model is swapped in on the main executor thread (by its 20 Hz timer).
@@ -153,6 +158,7 @@ class Runtime:
         self.size = n
         self.index = {name: i for i, name in enumerate(self.coordinates)}
         self.r = actuated_indices(self.coordinates, self.actuated)
+        self.r_sel = slice(None) if np.array_equal(self.r, np.arange(n)) else self.r
         self.modal = tuple(c for c in self.coordinates if c not in set(self.actuated))
         self.large = tuple(system.large_arm.coordinate_names)
         self.small = tuple(system.small_arm.coordinate_names)
@@ -168,6 +174,8 @@ class Runtime:
         self.command_joints = tuple(command_joints)
         actuated_pos = {name: i for i, name in enumerate(self.actuated)}
         self.command_index = np.array([actuated_pos[j] for j in self.command_joints], dtype=int)
+        self.command_sel = (slice(None) if self.command_joints == self.actuated
+                            else self.command_index)
         # merged joint state
         self.q = np.zeros(n)
         self.qd = np.zeros(n)
@@ -228,17 +236,25 @@ class Runtime:
         self.solver = InverseDynamicsSolver(self.size, self.r, self.model.input_matrix(),
                                             bound)
 
-    def map_names(self, names: Tuple[str, ...]) -> Tuple[np.ndarray, np.ndarray]:
-        """Return ``(message index, coordinate index)`` of the known names (cached)."""
+    def map_names(self, names: Tuple[str, ...]) -> Tuple[Any, Any, int]:
+        """
+        Return ``(message index, coordinate index, count)`` of the known names (cached).
+
+        The indices are slices when the message lists every coordinate in model order (the
+        common case, assigned without fancy indexing).
+        """
         entry = self.name_cache.get(names)
         if entry is None:
-            src, dst = [], []
-            for i, name in enumerate(names):
-                j = self.index.get(name)
-                if j is not None:
-                    src.append(i)
-                    dst.append(j)
-            entry = (np.array(src, dtype=int), np.array(dst, dtype=int))
+            if names == self.coordinates:
+                entry = (slice(None), slice(None), len(names))
+            else:
+                src, dst = [], []
+                for i, name in enumerate(names):
+                    j = self.index.get(name)
+                    if j is not None:
+                        src.append(i)
+                        dst.append(j)
+                entry = (np.array(src, dtype=int), np.array(dst, dtype=int), len(dst))
             if len(self.name_cache) >= NAME_CACHE_LIMIT:
                 self.name_cache.clear()
             self.name_cache[names] = entry
@@ -646,6 +662,7 @@ class DynamicsNode(Node):
         self._pub_coupling = pub(Float64MultiArray, '~/coupling/inertia_coupling', reliable)
         self._term_publishers = (self._pub_inertia, self._pub_coriolis, self._pub_gravity,
                                  self._pub_stiffness, self._pub_load, self._pub_coupling)
+        self._wanted_terms = [False] * len(self._term_publishers)
         self._pub_coordinates = pub(String, '~/coordinates', latched)
         self._pub_diagnostics = pub(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(JointState, 'joint_states', self.joint_states_callback,
@@ -728,11 +745,11 @@ class DynamicsNode(Node):
             return self._invalid('duplicate names')
         if not math.isfinite(pos.sum()) or (vel.shape[0] and not math.isfinite(vel.sum())):
             return self._invalid('NaN or infinite position/velocity')
-        src, dst = rt.map_names(key)
-        if not dst.size:
+        src, dst, known = rt.map_names(key)
+        if not known:
             self._count('ignored_unknown')
             return None
-        if dst.size != count:
+        if known != count:
             self._count('unknown_names')
         rt.q[dst] = pos[src]
         if vel.shape[0]:
@@ -753,7 +770,7 @@ class DynamicsNode(Node):
             self.get_logger().info('all actuated joints received; holding '
                                    + ', '.join(f'{n}={v:.4g}'
                                                for n, v in zip(rt.actuated, rt.q[rt.r])))
-        if self._state_timeout > 0.0 and now - rt.last_rx[rt.r].min() > self._state_timeout:
+        if self._state_timeout > 0.0 and now - rt.last_rx[rt.r_sel].min() > self._state_timeout:
             return None
         try:
             self._update(rt, msg, start)
@@ -775,7 +792,7 @@ class DynamicsNode(Node):
         t = stamp.sec + stamp.nanosec * 1e-9
         if t == 0.0:
             t = self.get_clock().now().nanoseconds * 1e-9
-        r = rt.r
+        r = rt.r_sel
         horizon = self._prediction
         if horizon > 0.0:
             qdd = np.linalg.solve(M, rt.B @ rt.applied - h)
@@ -804,7 +821,7 @@ class DynamicsNode(Node):
                 command = np.clip(tau, -self._max_effort, self._max_effort)
                 if np.any(command != tau):
                     self._count('saturated')
-            self._pub_commands.publish(rt.out_commands.fill(command[rt.command_index]))
+            self._pub_commands.publish(rt.out_commands.fill(command[rt.command_sel]))
             self._pub_torque.publish(rt.torque_message(command, stamp.sec, stamp.nanosec))
             self._commanding = True
             rt.applied = command
@@ -817,7 +834,7 @@ class DynamicsNode(Node):
     def _publish_term_outputs(self, rt: Runtime, q: np.ndarray,
                               terms: Tuple[np.ndarray, ...]) -> None:
         """Publish M, C, G, K q and the blocks on the topics somebody subscribes to."""
-        wanted = [pub.get_subscription_count() > 0 for pub in self._term_publishers]
+        wanted = self._wanted_terms
         if not any(wanted):
             return
         values = list(terms)
@@ -857,7 +874,9 @@ class DynamicsNode(Node):
 
     # -- watchdog and diagnostics --------------------------------------------------------
     def timer_callback(self) -> None:
-        """Run the watchdog, install derived models, publish /diagnostics when due."""
+        """Run the watchdog, install models, note term subscribers, publish /diagnostics."""
+        self._wanted_terms = [pub.get_subscription_count() > 0
+                              for pub in self._term_publishers]
         self.swap_callback()
         self.watchdog_callback()
         now = time.monotonic()
