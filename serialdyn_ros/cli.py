@@ -88,7 +88,8 @@ def embedded_configs() -> Dict[str, Path]:
     found: Dict[str, Path] = {}
     for directory in config_dirs():
         for path in sorted(directory.glob('*.yaml')):
-            found.setdefault(path.stem, path)
+            if not path.name.endswith('.params.yaml'):  # ROS parameter files, not systems
+                found.setdefault(path.stem, path)
     return found
 
 
