@@ -18,6 +18,7 @@ from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from serialdyn_ros.core.cache import default_cache_dir  # noqa: F401 (re-exported for the nodes)
 from serialdyn_ros.core.description import (
     DescriptionError, read_document, System, system_from_document)
 
@@ -110,12 +111,6 @@ def document_hash(doc: Any) -> str:
     """Return the SHA-256 of the canonical JSON form of a description document."""
     text = json.dumps(doc, sort_keys=True, default=str, separators=(',', ':'))
     return hashlib.sha256(text.encode('utf-8')).hexdigest()
-
-
-def default_cache_dir() -> str:
-    """Return the per-user cache directory (``$XDG_CACHE_HOME`` or ``~/.cache``)."""
-    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
-    return os.path.join(base, PACKAGE)
 
 
 def _locate(blob: bytes, marker: bytes) -> Optional[int]:
