@@ -387,39 +387,12 @@ def command_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def measure_derivation(system, repeat: int = DEFAULT_REPEAT) -> Dict[str, Dict[str, float]]:
-    """Return the best wall times (s) of deriving M and G, then C, by both routes."""
-    from .core.pipeline import derive, METHODS
-    result: Dict[str, Dict[str, float]] = {}
-    for method in METHODS:
-        best_mg = best_c = best_total = math.inf
-        for _ in range(repeat):
-            start = time.perf_counter()
-            model = derive(system, method)
-            middle = time.perf_counter()
-            model.coriolis()
-            end = time.perf_counter()
-            best_mg = min(best_mg, middle - start)
-            best_c = min(best_c, end - middle)
-            best_total = min(best_total, end - start)
-        result[method] = {'M_G': best_mg, 'C': best_c, 'total': best_total}
-    result['composed_cached'] = _measure_cached_composition(system, repeat)
-    return result
-
-
-def _measure_cached_composition(system, repeat: int) -> Dict[str, float]:
-    """Return the best times of composing from arm models derived (with C) beforehand."""
-    from .core.compose import arm_moments, compose_models, mount_metric
-    from .core.pipeline import arm_model
-    large, small = arm_model(system.large_arm), arm_model(system.small_arm)
-    large.coriolis()
-    small.coriolis()
-    arm_moments(small)
-    mount_metric(large)
+def _best_times(build, repeat: int) -> Dict[str, float]:
+    """Return the best wall times (s) of ``build()`` (M and G), then its ``coriolis()``."""
     best_mg = best_c = best_total = math.inf
     for _ in range(repeat):
         start = time.perf_counter()
-        model = compose_models(system, large, small)
+        model = build()
         middle = time.perf_counter()
         model.coriolis()
         end = time.perf_counter()
@@ -427,6 +400,23 @@ def _measure_cached_composition(system, repeat: int) -> Dict[str, float]:
         best_c = min(best_c, end - middle)
         best_total = min(best_total, end - start)
     return {'M_G': best_mg, 'C': best_c, 'total': best_total}
+
+
+def measure_derivation(system, repeat: int = DEFAULT_REPEAT) -> Dict[str, Dict[str, float]]:
+    """Return the best wall times (s) of deriving M and G, then C, by both routes."""
+    from .core.compose import arm_moments, compose_models, mount_metric
+    from .core.pipeline import arm_model, derive, METHODS
+    result = {method: _best_times(lambda m=method: derive(system, m), repeat)
+              for method in METHODS}
+    # Composition from arm models derived (with their own C) beforehand.
+    large, small = arm_model(system.large_arm), arm_model(system.small_arm)
+    large.coriolis()
+    small.coriolis()
+    arm_moments(small)
+    mount_metric(large)
+    result['composed_cached'] = _best_times(
+        lambda: compose_models(system, large, small), repeat)
+    return result
 
 
 def command_time(args: argparse.Namespace) -> int:
