@@ -105,14 +105,43 @@ def arm_moments(model: ArmModel) -> MassMoments:
     return model._cache['moments']
 
 
-def _trace_product(a: se.DenseMatrix, b: se.DenseMatrix) -> se.Basic:
-    """Return ``tr(a b^T)``, the sum of the element-wise product."""
-    return se.Add(*a.multiply_elementwise(b))
+@dataclass(frozen=True)
+class MountDerivatives:
+    """Hold the large arm's mount-frame derivatives and which of them vanish identically."""
+
+    origin: Tuple[se.DenseMatrix, ...]                      # o_k
+    rotation: Tuple[se.DenseMatrix, ...]                    # R_k
+    origin2: Tuple[Tuple[se.DenseMatrix, ...], ...]         # o_ka = d o_k / d q_a
+    rotation2: Tuple[Tuple[se.DenseMatrix, ...], ...]       # R_ka
+    origin_nonzero: Tuple[bool, ...]
+    rotation_nonzero: Tuple[bool, ...]
+    origin2_nonzero: Tuple[Tuple[bool, ...], ...]
+    rotation2_nonzero: Tuple[Tuple[bool, ...], ...]
+    rotation_flat: Tuple[se.DenseMatrix, ...]               # R_k as 9-vectors
+    rotation2_flat: Tuple[Tuple[se.DenseMatrix, ...], ...]
 
 
-def _vdot(a: se.DenseMatrix, b: se.DenseMatrix) -> se.Basic:
-    """Return the dot product of two column vectors."""
-    return se.Add(*a.multiply_elementwise(b))
+def mount_derivatives(large: ArmModel) -> MountDerivatives:
+    """Return the first and second derivatives of the mount frame, computed once per arm."""
+    if 'mount_derivatives' not in large._cache:
+        nL = len(large.q)
+        R_m = large.mount[0:3, 0:3]
+        o_m = large.mount[0:3, 3]
+        o_k = [o_m.diff(x) for x in large.q]
+        R_k = [R_m.diff(x) for x in large.q]
+        o_kk = [[None] * nL for _ in range(nL)]
+        R_kk = [[None] * nL for _ in range(nL)]
+        for k in range(nL):
+            for a in range(k, nL):
+                o_kk[k][a] = o_kk[a][k] = o_k[k].diff(large.q[a])
+                R_kk[k][a] = R_kk[a][k] = R_k[k].diff(large.q[a])
+        large._cache['mount_derivatives'] = MountDerivatives(
+            tuple(o_k), tuple(R_k), tuple(map(tuple, o_kk)), tuple(map(tuple, R_kk)),
+            tuple(not _zero(v) for v in o_k), tuple(not _zero(v) for v in R_k),
+            tuple(tuple(not _zero(v) for v in row) for row in o_kk),
+            tuple(tuple(not _zero(v) for v in row) for row in R_kk),
+            tuple(_flat(v) for v in R_k), tuple(tuple(_flat(v) for v in row) for row in R_kk))
+    return large._cache['mount_derivatives']
 
 
 def mount_metric(large: ArmModel) -> se.DenseMatrix:
@@ -130,14 +159,42 @@ def mount_metric(large: ArmModel) -> se.DenseMatrix:
     return large._cache['mount_metric']
 
 
-def _place(target: se.DenseMatrix, block: se.DenseMatrix, r0: int, c0: int) -> None:
-    for r in range(block.rows):
-        for c in range(block.cols):
-            target[r0 + r, c0 + c] = block[r, c]
+def _zero(m: se.DenseMatrix) -> bool:
+    """Return True if every entry of ``m`` is exactly zero (fast path for the loops below)."""
+    return all(e == 0 for e in m)
 
 
-def _coupling_derivatives(large: ArmModel, small: ArmModel, mom: MassMoments, o_k, R_k, u_k,
-                          W_k, RP, V_j, delta) -> List[se.DenseMatrix]:
+def _flat(m: se.DenseMatrix) -> se.DenseMatrix:
+    """Return ``m`` as a column, so that ``tr(a b^T)`` is ``_flat(a).dot(_flat(b))``."""
+    return m.reshape(m.rows * m.cols, 1)
+
+
+def _sum(terms: List[Tuple[se.DenseMatrix, se.DenseMatrix, bool]]) -> Optional[se.Basic]:
+    """
+    Return the sum of the dot products of the column pairs flagged non-zero (None: no pair).
+
+    Vectors are dotted as they are and matrices as their :func:`_flat` columns (a trace
+    product); one ``dot`` is a single symengine call.
+    """
+    parts = [a.dot(b) for a, b, nonzero in terms if nonzero]
+    return se.Add(*parts) if parts else None
+
+
+def _set_symmetric(D: List[List[se.Basic]], r: int, c: int, value: Optional[se.Basic]) -> None:
+    """Set ``D[r][c] = D[c][r] = value`` unless it is None (D's rows start at zero)."""
+    if value is not None:
+        D[r][c] = D[c][r] = value
+
+
+def _zeros(rows: int, cols: int) -> List[List[se.Basic]]:
+    """Return a rows x cols nested list of symengine zeros."""
+    zero = se.Integer(0)
+    return [[zero] * cols for _ in range(rows)]
+
+
+def _coupling_derivatives(large: ArmModel, small: ArmModel, mom: MassMoments,
+                          mount: MountDerivatives, u_k, W_k, RP_cols, V_j,
+                          delta) -> List[List[List[se.Basic]]]:
     r"""
     Return :math:`\partial E / \partial q_i` of the coupling matrix E by its structure.
 
@@ -146,64 +203,84 @@ def _coupling_derivatives(large: ArmModel, small: ArmModel, mom: MassMoments, o_
     :math:`q_S`), so its derivatives are assembled from the mount's second derivatives and
     the moments' derivatives (:math:`\partial p_S/\partial q_b = P_b`,
     :math:`\partial \Sigma_S/\partial q_b = Q_b + Q_b^T`), each computed once, instead of
-    differentiating every entry of E.
+    differentiating every entry of E.  The factors that vanish identically (for example
+    :math:`R_k = 0` for a prismatic joint, or every second derivative along a coordinate
+    that the mount does not depend on) are known before the products, and their terms are
+    skipped.  Each derivative is returned as its nested list of rows.
     """
     nL, nS = len(large.q), len(small.q)
     N = nL + nS
     R_m = large.mount[0:3, 0:3]
-    o_kk = [[None] * nL for _ in range(nL)]
-    R_kk = [[None] * nL for _ in range(nL)]
-    for k in range(nL):
-        for a in range(k, nL):
-            o_kk[k][a] = o_kk[a][k] = o_k[k].diff(large.q[a])
-            R_kk[k][a] = R_kk[a][k] = R_k[k].diff(large.q[a])
+    o_k, R_k, o_kk, R_kk = mount.origin, mount.rotation, mount.origin2, mount.rotation2
+    Rf, RRf = mount.rotation_flat, mount.rotation2_flat     # as 9-vectors
+    no, nR = mount.origin_nonzero, mount.rotation_nonzero   # o_k != 0, R_k != 0
+    noo, nRR = mount.origin2_nonzero, mount.rotation2_nonzero
     P = mom.first_jacobian
+    nP = [not _zero(P[:, j]) for j in range(nS)]
+    nQ = [not _zero(Qj) for Qj in mom.mixed]
+    has_p = not _zero(mom.first)
     delta_d = (symmetric_derivatives(delta, large.q + small.q) if not is_zero_matrix(delta)
                else None)
     out = []
     for a in range(nL):                                     # derivatives along q_L
-        D = se.zeros(N, N)
-        u_ka = [R_kk[k][a] * mom.first for k in range(nL)]
-        W_ka = [R_kk[k][a] * mom.second for k in range(nL)]
+        D = _zeros(N, N)
+        if not (any(noo[a]) or any(nRR[a])):
+            out.append(D)                                   # E does not depend on q_La
+            continue
+        u_ka = [R_kk[k][a] * mom.first if nRR[k][a] else None for k in range(nL)]
+        W_ka = [_flat(R_kk[k][a] * mom.second) if nRR[k][a] else None for k in range(nL)]
         for k in range(nL):
             for j in range(k, nL):
-                value = (mom.mass * (_vdot(o_kk[k][a], o_k[j]) + _vdot(o_k[k], o_kk[j][a]))
-                         + _vdot(o_kk[k][a], u_k[j]) + _vdot(o_k[k], u_ka[j])
-                         + _vdot(o_kk[j][a], u_k[k]) + _vdot(o_k[j], u_ka[k])
-                         + _trace_product(W_ka[k], R_k[j]) + _trace_product(W_k[k], R_kk[j][a]))
-                D[k, j] = D[j, k] = value
-        RaP = R_k[a] * P
+                mass_part = _sum([(o_kk[k][a], o_k[j], noo[k][a] and no[j]),
+                                  (o_k[k], o_kk[j][a], no[k] and noo[j][a])])
+                value = _sum([
+                    (o_kk[k][a], u_k[j], noo[k][a] and nR[j] and has_p),
+                    (o_k[k], u_ka[j], no[k] and nRR[j][a] and has_p),
+                    (o_kk[j][a], u_k[k], noo[j][a] and nR[k] and has_p),
+                    (o_k[j], u_ka[k], no[j] and nRR[k][a] and has_p),
+                    (W_ka[k], Rf[j], nRR[k][a] and nR[j]),
+                    (W_k[k], RRf[j][a], nR[k] and nRR[j][a])])
+                if mass_part is not None:
+                    value = mom.mass * mass_part + (value if value is not None else 0)
+                _set_symmetric(D, k, j, value)
+        RaP = R_k[a] * P if nR[a] else None
+        RaP_cols = [RaP[:, j] if RaP is not None else None for j in range(nS)]
+        RaQ = [_flat(R_k[a] * mom.mixed[j]) if nR[a] and nQ[j] else None for j in range(nS)]
         for k in range(nL):
             for j in range(nS):
-                value = (_vdot(o_kk[k][a], RP[:, j]) + _vdot(o_k[k], RaP[:, j])
-                         + _trace_product(R_kk[k][a], V_j[j])
-                         + _trace_product(R_k[k], R_k[a] * mom.mixed[j]))
-                D[k, nL + j] = D[nL + j, k] = value
+                value = _sum([
+                    (o_kk[k][a], RP_cols[j], noo[k][a] and nP[j]),
+                    (o_k[k], RaP_cols[j], no[k] and nR[a] and nP[j]),
+                    (RRf[k][a], V_j[j], nRR[k][a] and nQ[j]),
+                    (Rf[k], RaQ[j], nR[k] and RaQ[j] is not None)])
+                _set_symmetric(D, k, nL + j, value)
         out.append(D)
     for b in range(nS):                                     # derivatives along q_S
-        D = se.zeros(N, N)
-        x = small.q[b]
+        D = _zeros(N, N)
         Pb = P[:, b]
         dSigma = mom.mixed[b] + mom.mixed[b].T
-        RkPb = [R * Pb for R in R_k]
+        RkPb = [R * Pb if nR[k] and nP[b] else None for k, R in enumerate(R_k)]
         for k in range(nL):
-            W = R_k[k] * dSigma
+            W = _flat(R_k[k] * dSigma) if nR[k] and nQ[b] else None
             for j in range(k, nL):
-                value = (_vdot(o_k[k], RkPb[j]) + _vdot(o_k[j], RkPb[k])
-                         + _trace_product(W, R_k[j]))
-                D[k, j] = D[j, k] = value
+                value = _sum([(o_k[k], RkPb[j], no[k] and RkPb[j] is not None),
+                              (o_k[j], RkPb[k], no[j] and RkPb[k] is not None),
+                              (W, Rf[j], W is not None and nR[j])])
+                _set_symmetric(D, k, j, value)
         dRP = R_m * mom.first_hessian[b]
-        dV = [R_m * mom.mixed_derivatives[b][j] for j in range(nS)]
+        dRP_cols = [dRP[:, j] for j in range(nS)]
+        dV = [_flat(R_m * mom.mixed_derivatives[b][j]) if any(nR) else None
+              for j in range(nS)]
         for k in range(nL):
             for j in range(nS):
-                value = _vdot(o_k[k], dRP[:, j]) + _trace_product(R_k[k], dV[j])
-                D[k, nL + j] = D[nL + j, k] = value
+                value = _sum([(o_k[k], dRP_cols[j], no[k]), (Rf[k], dV[j], nR[k])])
+                _set_symmetric(D, k, nL + j, value)
         out.append(D)
     if delta_d is not None:
         for i in range(N):
             for r in range(nS):
                 for c in range(nS):
-                    out[i][nL + r, nL + c] = delta_d[i][r, c]
+                    out[i][nL + r][nL + c] = delta_d[i][r, c]
     return out
 
 
@@ -216,24 +293,36 @@ def compose_models(system: System, large: ArmModel, small: ArmModel,
     nL, nS = len(large.q), len(small.q)
     R_m = large.mount[0:3, 0:3]
     o_m = large.mount[0:3, 3]
-    o_k = [o_m.diff(x) for x in large.q]
-    R_k = [R_m.diff(x) for x in large.q]
-    u_k = [R * mom.first for R in R_k]                      # R_k p_S
-    W_k = [R * mom.second for R in R_k]                     # R_k Sigma_S
+    mount = mount_derivatives(large)
+    o_k, R_k, nR = mount.origin, mount.rotation, mount.rotation_nonzero
+    Rf = mount.rotation_flat
+    zero3 = se.zeros(3, 1)
+    zero9 = se.zeros(9, 1)
+    u_k = [R * mom.first if nR[k] else zero3 for k, R in enumerate(R_k)]      # R_k p_S
+    W_k = [_flat(R * mom.second) if nR[k] else zero9                         # R_k Sigma_S
+           for k, R in enumerate(R_k)]
 
-    M_LS = se.zeros(nL, nL)
+    no = mount.origin_nonzero
+    M_LS = _zeros(nL, nL)
     for k in range(nL):
         for j in range(k, nL):
-            value = (mom.mass * _vdot(o_k[k], o_k[j]) + _vdot(o_k[k], u_k[j])
-                     + _vdot(o_k[j], u_k[k]) + _trace_product(W_k[k], R_k[j]))
-            M_LS[k, j] = M_LS[j, k] = value
+            value = _sum([(o_k[k], u_k[j], no[k] and nR[j]), (o_k[j], u_k[k], no[j] and nR[k]),
+                          (W_k[k], Rf[j], nR[k] and nR[j])])
+            if no[k] and no[j]:
+                value = mom.mass * o_k[k].dot(o_k[j]) + (value if value is not None else 0)
+            _set_symmetric(M_LS, k, j, value)
+    M_LS = se.Matrix(M_LS)
 
     RP = R_m * mom.first_jacobian                           # R_m P
-    V_j = [R_m * Qj for Qj in mom.mixed]                    # R_m Q_j
-    M_cp = se.zeros(nL, nS)
+    RP_cols = [RP[:, j] for j in range(nS)]
+    V_j = [_flat(R_m * Qj) if any(nR) else zero9 for Qj in mom.mixed]       # R_m Q_j
+    M_cp = _zeros(nL, nS)
     for k in range(nL):
         for j in range(nS):
-            M_cp[k, j] = _vdot(o_k[k], RP[:, j]) + _trace_product(R_k[k], V_j[j])
+            value = _sum([(o_k[k], RP_cols[j], no[k]), (Rf[k], V_j[j], nR[k])])
+            if value is not None:
+                M_cp[k][j] = value
+    M_cp = se.Matrix(M_cp)
 
     delta = se.zeros(nS, nS)
     D = mount_metric(large)
@@ -248,28 +337,22 @@ def compose_models(system: System, large: ArmModel, small: ArmModel,
                         delta += w * (jac[a].T * D * jac[b])
     M_SS = small.M + delta
 
-    N = nL + nS
-    M = se.zeros(N, N)
-    _place(M, large.M + M_LS, 0, 0)
-    _place(M, M_cp, 0, nL)
-    _place(M, M_cp.T, nL, 0)
-    _place(M, M_SS, nL, nL)
+    M = se.Matrix([a + b for a, b in zip((large.M + M_LS).tolist(), M_cp.tolist())]
+                  + [a + b for a, b in zip(M_cp.T.tolist(), M_SS.tolist())])
 
     g = se.Matrix(list(gravity))
-    G = se.zeros(N, 1)
     G_L = large.gravity_vector(gravity)
-    for k in range(nL):
-        G[k, 0] = G_L[k, 0] - _vdot(mom.mass * o_k[k] + u_k[k], g)
     G_S = -(mom.first_jacobian.T * (R_m.T * g))
-    _place(G, G_S, nL, 0)
+    G = se.Matrix([G_L[k, 0] - (mom.mass * o_k[k] + u_k[k]).dot(g) for k in range(nL)]
+                  + [G_S[j, 0] for j in range(nS)])
     potential = (large.gravity_potential(gravity)
-                 - _vdot(mom.mass * o_m + R_m * mom.first, g))
+                 - (mom.mass * o_m + R_m * mom.first).dot(g))
 
     q = large.q + small.q
     qd = large.qd + small.qd
 
     def coriolis() -> se.DenseMatrix:
-        dE = _coupling_derivatives(large, small, mom, o_k, R_k, u_k, W_k, RP, V_j, delta)
+        dE = _coupling_derivatives(large, small, mom, mount, u_k, W_k, RP_cols, V_j, delta)
         return (block_diagonal(large.coriolis(), small.coriolis())
                 + christoffel_from_derivatives(dE, qd))
 

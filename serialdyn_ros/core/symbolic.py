@@ -22,7 +22,7 @@ skew-symmetric :math:`\dot M - 2C`.
 
 from __future__ import annotations
 
-from typing import Dict, List, Sequence
+from typing import Any, Dict, List, Sequence
 
 import symengine as se
 from symengine.lib.symengine_wrapper import sympy2symengine
@@ -44,11 +44,14 @@ def symmetric_derivatives(M: se.DenseMatrix,
     return out
 
 
-def christoffel_from_derivatives(dM: Sequence[se.DenseMatrix],
-                                 qd: Sequence[se.Symbol]) -> se.DenseMatrix:
-    """Return the Christoffel-form Coriolis matrix from the derivatives ``dM[i] = dM/dq_i``."""
+def christoffel_from_derivatives(dM: Sequence[Any], qd: Sequence[se.Symbol]) -> se.DenseMatrix:
+    """
+    Return the Christoffel-form Coriolis matrix from the derivatives ``dM[i] = dM/dq_i``.
+
+    Each ``dM[i]`` is a matrix or its nested list of rows.
+    """
     n = len(qd)
-    d = [D.tolist() for D in dM]
+    d = [D if isinstance(D, list) else D.tolist() for D in dM]
     half = se.Rational(1, 2)
     rows = []
     for k in range(n):
@@ -68,17 +71,15 @@ def christoffel(M: se.DenseMatrix, q: Sequence[se.Symbol],
 
 def block_diagonal(*blocks: se.DenseMatrix) -> se.DenseMatrix:
     """Return the block-diagonal matrix of the given blocks."""
-    rows = sum(b.rows for b in blocks)
     cols = sum(b.cols for b in blocks)
-    out = se.zeros(rows, cols)
-    r0 = c0 = 0
+    zero = se.Integer(0)
+    rows: List[List[se.Basic]] = []
+    c0 = 0
     for b in blocks:
-        for r in range(b.rows):
-            for c in range(b.cols):
-                out[r0 + r, c0 + c] = b[r, c]
-        r0 += b.rows
+        left, right = [zero] * c0, [zero] * (cols - c0 - b.cols)
+        rows += [left + row + right for row in b.tolist()]
         c0 += b.cols
-    return out
+    return se.Matrix(rows) if rows else se.zeros(0, cols)
 
 
 def to_sympy(expr: se.Basic) -> sympy.Expr:
