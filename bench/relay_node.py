@@ -1,7 +1,8 @@
 """
 Run a bare relay node: the latency baseline of ``bench_node_latency.py``.
 
-It subscribes ``joint_states`` (``sensor_msgs/JointState``, the dynamics node's QoS) and
+It subscribes ``joint_states`` (``sensor_msgs/JointState``, the dynamics node's QoS, the
+same ``qos_depth`` parameter) and
 for every message publishes 36 doubles on ``~/commands`` (``std_msgs/Float64MultiArray``,
 reliable): the message's stamp (seconds, nanoseconds) in the first two, the positions
 after them, zeros in the rest.  No model, no checks: what is left of the dynamics node's
@@ -28,10 +29,11 @@ class Relay(Node):
     def __init__(self) -> None:
         """Create the subscription and the publisher."""
         super().__init__('relay')
-        sensor = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+        depth = self.declare_parameter('qos_depth', 10).value
+        sensor = QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
                             reliability=ReliabilityPolicy.BEST_EFFORT,
                             durability=DurabilityPolicy.VOLATILE)
-        reliable = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+        reliable = QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
                               reliability=ReliabilityPolicy.RELIABLE)
         self._pub = self.create_publisher(Float64MultiArray, '~/commands', reliable)
         self._out = Float64MultiArray()

@@ -26,6 +26,7 @@ import os
 from pathlib import Path
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -107,7 +108,6 @@ def soak(executable: str, env: Dict[str, str], work: Path, duration: float = 30.
     this process's rclpy also uses: the caller isolates ``ROS_DOMAIN_ID``).
     """
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
@@ -132,25 +132,37 @@ def soak(executable: str, env: Dict[str, str], work: Path, duration: float = 30.
     context = rclpy.Context()
     rclpy.init(context=context)
     client = rclpy.create_node('soak_client', context=context)
-    executor = SingleThreadedExecutor(context=context)
+    executor = common.make_executor(context=context)
     executor.add_node(client)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin() -> None:
+        while spinning.is_set() and context.ok():
+            executor.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     counts = {'commands': 0, 'torque': 0}
     stamps_seen = set()
     qos = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
                      reliability=ReliabilityPolicy.RELIABLE)
 
-    def on_commands(msg: Any) -> None:
+    def on_commands(raw: bytes) -> None:
         counts['commands'] += 1
 
-    def on_torque(msg: Any) -> None:
+    def on_torque(raw: bytes) -> None:
+        # Raw CDR (no message conversion: this process also publishes at the soak rate):
+        # a 4-byte encapsulation header, then header.stamp (int32 sec, uint32 nanosec).
         counts['torque'] += 1
-        stamps_seen.add((msg.header.stamp.sec - 1) * 1000 + msg.header.stamp.nanosec)
+        sec, nanosec = struct.unpack_from('<iI', raw, 4)
+        stamps_seen.add((sec - 1) * 1000 + nanosec)
 
     if count_commands:
-        client.create_subscription(Float64MultiArray, f'/{NODE}/commands', on_commands, qos)
-    client.create_subscription(JointState, f'/{NODE}/computed_torque', on_torque, qos)
+        client.create_subscription(Float64MultiArray, f'/{NODE}/commands', on_commands, qos,
+                                   raw=True)
+    client.create_subscription(JointState, f'/{NODE}/computed_torque', on_torque, qos,
+                               raw=True)
     describe = client.create_client(Trigger, f'/{NODE}/describe')
     publisher = _Publisher(client, list(model.coordinates), rate)
     samples: List[Dict[str, float]] = []
@@ -245,10 +257,11 @@ def soak(executable: str, env: Dict[str, str], work: Path, duration: float = 30.
                 process.wait()
                 figures['exit_code'] = 'killed'
         log.close()
-        executor.shutdown(timeout_sec=2.0)
+        spinning.clear()
+        spinner.join(2.0)
+        executor.shutdown()
         client.destroy_node()
         context.try_shutdown()
-        spinner.join(2.0)
     return figures
 
 

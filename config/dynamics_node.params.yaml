@@ -4,7 +4,7 @@
 #   ros2 launch serialdyn_ros dynamics.launch.py params_file:=<this file>
 #
 # Read-only parameters (a change means re-deriving; ~/reload re-reads the files):
-#   system_file, large_arm, small_arm, cache_dir, command_joints, qos_depth,
+#   system_file, large_arm, small_arm, cache_dir, command_joints, qos_depth, executor,
 #   diagnostics_period.
 # Changeable at run time without re-deriving: values.*, gravity, kp, kd, max_effort,
 #   state_timeout, prediction_time, max_condition, publish_terms, export_simplify,
@@ -74,5 +74,6 @@ dynamics_node:
     prediction_time: 0.0   # s ahead for the law (half the command period in a sampled loop)
     max_condition: 1.0e8   # refuse to command when cond(M) exceeds this
     publish_terms: true    # publish M, C, G, K q and the coupling blocks
-    qos_depth: 10
+    qos_depth: 100         # joint_states queued while a callback runs (0.1 s at 1 kHz)
+    executor: events       # rclpy's EventsExecutor (least time per message); or single_threaded
     # cache_dir: ""        # "" = no cache; default ~/.cache/serialdyn_ros

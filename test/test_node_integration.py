@@ -546,10 +546,27 @@ def test_unknown_command_joint_is_a_startup_error(installed_prefix, work):
     assert 'wheel_left' in out and 'not actuated' in out, out
 
 
+def test_unknown_executor_is_a_startup_error(installed_prefix, work):
+    """An executor other than events/single_threaded: exit 1, the parameter named."""
+    params = _write_params(work / 'bad_executor.yaml',
+                           ros_helpers.CONFIG / 'mobile_manipulator.yaml',
+                           work / 'cache' / 'serialdyn_ros', {'executor': 'multi'})
+    process = _start(installed_prefix, work, params)
+    assert process.wait(60.0) == 1
+    out = process.output()
+    assert "parameter executor: 'multi' is not one of events, single_threaded" in out, out
+
+
 def test_modal_coordinates_default_to_zero(installed_prefix, work, ros):
-    """macro/micro: modes never received are 0; a separate modal estimate is merged."""
+    """
+    macro/micro: modes never received are 0; a separate modal estimate is merged.
+
+    This node runs rclpy's default executor (``executor: single_threaded``; the module's
+    node runs the default ``events``), so both spin paths are exercised, SIGTERM included.
+    """
     params = _write_params(work / 'flex.yaml', ros_helpers.CONFIG / 'macro_micro.yaml',
-                           work / 'cache' / 'serialdyn_ros', {'kp': [50.0], 'kd': [5.0]},
+                           work / 'cache' / 'serialdyn_ros',
+                           {'kp': [50.0], 'kd': [5.0], 'executor': 'single_threaded'},
                            values={})
     process = _start(installed_prefix, work, params, node_name='flex_node')
     try:

@@ -258,6 +258,33 @@ def time_to_seconds(stamp) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
+EXECUTORS = ('events', 'single_threaded')
+
+
+def spin(node: Any, kind: str = 'single_threaded') -> None:
+    """
+    Spin ``node`` until its context shuts down, with the executor ``kind``.
+
+    ``events`` is rclpy's experimental EventsExecutor (its event queue is C++: far less
+    time per callback than the default executor's Python wait-set loop).  Its blocking
+    ``spin()`` does not return on shutdown in this rclpy, so it is driven by a
+    ``spin_once`` loop that checks the context.  ``single_threaded`` is ``rclpy.spin``.
+    """
+    import rclpy
+
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor(context=node.context)
+        executor.add_node(node)
+        try:
+            while node.context.ok():
+                executor.spin_once(timeout_sec=0.25)
+        finally:
+            executor.shutdown()
+    else:
+        rclpy.spin(node)
+
+
 def run_node(factory: Callable[[], Any], name: str,
              args: Optional[Sequence[str]] = None) -> int:
     """
@@ -295,7 +322,7 @@ def run_node(factory: Callable[[], Any], name: str,
             rclpy.logging.get_logger(name).fatal(f'cannot start: {error}')
             return 1
         if not requested:
-            rclpy.spin(node)
+            spin(node, getattr(node, 'executor_kind', 'single_threaded'))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as stop:

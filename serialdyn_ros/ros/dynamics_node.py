@@ -85,7 +85,7 @@ from serialdyn_ros.core.pipeline import build_model
 from serialdyn_ros.core.simulate import taylor_prediction
 from serialdyn_ros.ros.common import (
     ArrayMessage, default_cache_dir, default_system_file, document_hash, load_description,
-    run_node, SerializedTemplate, time_to_seconds, TimingStats)
+    EXECUTORS, run_node, SerializedTemplate, time_to_seconds, TimingStats)
 from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
 
 NODE_NAME = 'dynamics_node'
@@ -315,6 +315,7 @@ class DynamicsNode(Node):
         self._last_reload_message = ''
         self._swaps: 'queue.Queue[_Swap]' = queue.Queue()
         self._read_dynamic_parameters()
+        self.executor_kind = self._check_executor(self.get_parameter('executor').value)
         runtime = self._build_runtime()
         self._user_values: Dict[str, float] = {}
         self._declare_value_parameters(runtime, {})
@@ -353,8 +354,10 @@ class DynamicsNode(Node):
         self.declare_parameter('command_joints', [], desc(
             'Joint order of ~/commands (default: the actuated joints in model order); '
             'every name must be actuated by the model. Read-only.', True, True))
-        self.declare_parameter('qos_depth', 10, desc(
-            'History depth of the subscriptions and publishers. Read-only.', True,
+        self.declare_parameter('qos_depth', 100, desc(
+            'History depth of the subscriptions and publishers: joint_states that arrive '
+            'while a callback runs wait in it (100 = 0.1 s at 1 kHz before one is lost). '
+            'Read-only.', True,
             integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)]))
         self.declare_parameter('gravity', [], desc(
             'Gravity [gx, gy, gz] in m/s^2 overriding the description; [] = from the '
@@ -385,6 +388,10 @@ class DynamicsNode(Node):
         self.declare_parameter('export_terms', list(EXPORT_TERMS), desc(
             'Terms returned by ~/export (M_cp, M_LS, M_L, M_S, M, C, G, K, B).',
             dynamic=True))
+        self.declare_parameter('executor', 'events', desc(
+            "Executor of the node's callbacks: events (rclpy's EventsExecutor: the least "
+            'time per message) or single_threaded (rclpy.spin). Read-only.', True,
+            additional_constraints='one of: ' + ', '.join(EXECUTORS)))
         self.declare_parameter('diagnostics_period', 1.0, desc(
             'Seconds between /diagnostics messages. Read-only.', True,
             floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
@@ -408,6 +415,19 @@ class DynamicsNode(Node):
                                             'command_joints')
         except ValueError as error:
             raise StartupError(str(error)) from None
+
+    def _check_executor(self, kind: Any) -> str:
+        if kind not in EXECUTORS:
+            raise StartupError(f'parameter executor: {kind!r} is not one of '
+                               f'{", ".join(EXECUTORS)}')
+        if kind == 'events':
+            try:
+                from rclpy.experimental import EventsExecutor  # noqa: F401
+            except ImportError:
+                self.get_logger().warning('this rclpy has no EventsExecutor: using '
+                                          'single_threaded')
+                return 'single_threaded'
+        return kind
 
     @staticmethod
     def _check_gravity(value: Any) -> Optional[np.ndarray]:
