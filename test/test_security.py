@@ -51,20 +51,11 @@ UNSAFE_LOADERS = {'yaml.Loader', 'yaml.UnsafeLoader', 'yaml.FullLoader', 'yaml.C
                   'yaml.CUnsafeLoader', 'yaml.CFullLoader'}
 
 
-# Reviewed call sites: symengine's sympify converts an expression object that the loader
-# built (never a document's text) to a symengine one.  Keyed by file and enclosing
-# function, so that a new call elsewhere fails.  Better: a core helper that refuses str.
+# The one reviewed call site: symengine's sympify behind a helper that refuses text (a
+# document's strings go through the whitelisting parser).  Keyed by file and enclosing
+# function, so that a new call elsewhere fails.
 REVIEWED = {
-    ('serialdyn_ros/core/expressions.py', 'free_names', 'symengine.sympify'),
-    ('serialdyn_ros/core/expressions.py', 'evaluate', 'symengine.sympify'),
-    ('serialdyn_ros/core/printing.py', 'product_forms', 'symengine.sympify'),
-    ('serialdyn_ros/core/printing.py', 'fourier_form', 'symengine.sympify'),
-    ('serialdyn_ros/core/printing.py', 'fast_simplify', 'symengine.sympify'),
-    ('serialdyn_ros/core/printing.py', 'simplify_all', 'symengine.sympify'),
-    ('serialdyn_ros/core/printing.py', '_number_or_text', 'symengine.sympify'),
-    ('serialdyn_ros/core/printing.py', '_header_lines', 'symengine.sympify'),
-    ('serialdyn_ros/core/printing.py', 'format_python', 'symengine.sympify'),
-    ('serialdyn_ros/core/printing.py', 'closed_form_document', 'symengine.sympify'),
+    ('serialdyn_ros/core/expressions.py', 'as_expression', 'symengine.sympify'),
 }
 
 
@@ -236,11 +227,32 @@ def test_scanner_flags_every_forbidden_call():
 
 def test_reviewed_sites_are_exact():
     """A reviewed site is accepted only in its own file and function."""
-    text = 'import symengine as se\ndef evaluate(x):\n    return se.sympify(x)\n'
+    text = 'import symengine as se\ndef as_expression(x):\n    return se.sympify(x)\n'
     path = 'serialdyn_ros/core/expressions.py'
     assert scan_source(text, path, REVIEWED) == []
     assert scan_source(text, 'serialdyn_ros/core/other.py', REVIEWED) != []
-    assert scan_source(text.replace('evaluate', 'load'), path, REVIEWED) != []
+    assert scan_source(text.replace('as_expression', 'load'), path, REVIEWED) != []
+
+
+@pytest.mark.parametrize('text', ['x', "__import__('os').system('true')", b'x',
+                                  bytearray(b'x')])
+def test_the_reviewed_conversion_refuses_text(text):
+    """as_expression (the only sympify call) refuses str and bytes before converting."""
+    from serialdyn_ros.core.expressions import as_expression
+    with pytest.raises(TypeError, match='not text'):
+        as_expression(text)
+
+
+def test_the_reviewed_conversion_keeps_objects():
+    """Numbers and expression objects convert to the same symengine value."""
+    import symengine as se
+    import sympy
+    from serialdyn_ros.core.expressions import as_expression
+    x = se.Symbol('x')
+    assert as_expression(2) == se.Integer(2)
+    assert as_expression(0.5) == se.RealDouble(0.5)
+    assert as_expression(x + 1) == x + 1
+    assert as_expression(sympy.Symbol('x') * 3) == 3 * x
 
 
 def test_scanner_accepts_safe_calls():

@@ -43,7 +43,7 @@ import ast
 import cmath
 import keyword
 import math
-from typing import Collection, Mapping, Set, Union
+from typing import Any, Collection, Mapping, Set, Union
 import warnings
 
 import symengine as se
@@ -110,9 +110,23 @@ def symbol(name: str) -> se.Symbol:
     return se.Symbol(name)
 
 
+def as_expression(value: Any) -> se.Basic:
+    """
+    Return a number or an expression object as a symengine expression; refuse text.
+
+    The one place that calls ``symengine.sympify``: text (``str``/``bytes``) is refused
+    with a ``TypeError``, so no document string can reach the conversion (descriptions go
+    through :func:`parse_scalar`).
+    """
+    if isinstance(value, (str, bytes, bytearray)):
+        raise TypeError(f'as_expression converts numbers and expression objects, not text: '
+                        f'{str(value)[:40]!r}')
+    return se.sympify(value)
+
+
 def free_names(expr: se.Basic) -> Set[str]:
     """Return the names of the free symbols of an expression."""
-    return {str(s) for s in se.sympify(expr).free_symbols}
+    return {str(s) for s in as_expression(expr).free_symbols}
 
 
 def evaluate(expr: se.Basic, values: Mapping[str, float], path: str = '') -> float:
@@ -122,7 +136,7 @@ def evaluate(expr: se.Basic, values: Mapping[str, float], path: str = '') -> flo
     Raise :class:`DescriptionError` (a ``ValueError``) naming the missing parameters
     when ``values`` lacks one, and when the result is not a finite real number.
     """
-    expr = se.sympify(expr)
+    expr = as_expression(expr)
     names = free_names(expr)
     missing = sorted(names.difference(values))
     if missing:

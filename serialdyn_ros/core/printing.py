@@ -63,6 +63,7 @@ import symengine as se
 import sympy
 from sympy.printing.pycode import pycode
 
+from .expressions import as_expression
 from .model import SystemModel
 from .symbolic import from_sympy, to_sympy
 
@@ -503,7 +504,7 @@ def product_forms(expr: Expression) -> List[se.Basic]:
     """
     if isinstance(expr, sympy.Basic):
         expr = from_sympy(expr)
-    expr = se.expand(se.sympify(expr))
+    expr = se.expand(as_expression(expr))
     angles = _angles_of(expr)
     if not angles:
         return [expr]
@@ -524,7 +525,7 @@ def fourier_form(expr: Expression) -> Optional[se.Basic]:
     """
     if isinstance(expr, sympy.Basic):
         expr = from_sympy(expr)
-    expr = se.expand(se.sympify(expr))
+    expr = se.expand(as_expression(expr))
     angles = _angles_of(expr)
     if not angles:
         return expr
@@ -582,7 +583,7 @@ def fast_simplify(expr: Expression) -> sympy.Expr:
     """
     if isinstance(expr, sympy.Basic):
         expr = from_sympy(expr)
-    expanded = se.expand(se.sympify(expr))
+    expanded = se.expand(as_expression(expr))
     angles = _angles_of(expanded)
     if not angles:
         return sympy.factor_terms(to_sympy(expanded))
@@ -715,7 +716,7 @@ class Simplifier:
 
     def simplify_all(self, items: Sequence[Tuple[str, Expression]]) -> List[sympy.Expr]:
         """Return the simplified expressions of ``(label, expr)`` items, in order."""
-        exprs = [from_sympy(e) if isinstance(e, sympy.Basic) else se.sympify(e)
+        exprs = [from_sympy(e) if isinstance(e, sympy.Basic) else as_expression(e)
                  for _, e in items]
         results: List[Optional[sympy.Expr]] = [None] * len(items)
         best: Dict[int, Tuple[str, sympy.Expr]] = {}
@@ -855,7 +856,7 @@ def _constant_items(model: SystemModel) -> List[Tuple[str, se.Basic]]:
 
 
 def _number_or_text(value: se.Basic) -> Union[float, str]:
-    value = se.sympify(value)
+    value = as_expression(value)
     if value.is_Number:
         return float(value)
     return sympy.sstr(to_sympy(value))
@@ -959,7 +960,7 @@ def _header_lines(form: ClosedForm, prefix: str, names: Optional[_TextNames] = N
         lines.append(prefix + 'coordinates: ' + ', '.join(model.coordinates))
         lines.append(prefix + 'velocities: <coordinate>_dot')
     lines.append(prefix + 'actuated joints (columns of B): ' + ', '.join(model.actuated))
-    gravity = ', '.join(sympy.sstr(to_sympy(se.sympify(g))) for g in model.gravity)
+    gravity = ', '.join(sympy.sstr(to_sympy(as_expression(g))) for g in model.gravity)
     lines.append(prefix + f'gravity: [{gravity}] (substituted in G)')
     values = _parameter_values(model)
     lines.append(prefix + 'parameters: ' + ', '.join(f'{k} = {v!r}' for k, v in values.items()))
@@ -1072,10 +1073,10 @@ def format_python(form: ClosedForm) -> str:
         lines.append(f'# note: {label} kept at simplify={used} ({reason})')
     constant_code = {}
     for c, v in constants:
-        v = se.sympify(v)
+        v = as_expression(v)
         constant_code[c] = repr(float(v)) if v.is_Number else \
             pycode(to_sympy(v), fully_qualified_modules=True)
-    constant_deps = {c: {str(s) for s in se.sympify(v).free_symbols} for c, v in constants}
+    constant_deps = {c: {str(s) for s in as_expression(v).free_symbols} for c, v in constants}
     for name, rows in form.terms.items():
         used = set()
         for row in rows:
@@ -1119,7 +1120,7 @@ def closed_form_document(form: ClosedForm) -> Dict[str, object]:
         'parameters': sorted(model.system.parameters),
         'parameter_values': _parameter_values(model),
         'constants': {c: _number_or_text(v) for c, v in _constant_items(model)},
-        'gravity': [sympy.sstr(to_sympy(se.sympify(g))) for g in model.gravity],
+        'gravity': [sympy.sstr(to_sympy(as_expression(g))) for g in model.gravity],
         'terms': {name: [[sympy.sstr(e) for e in row] for row in rows]
                   for name, rows in form.terms.items()},
         'fallbacks': [{'entry': label, 'simplify': used, 'reason': reason}
