@@ -3,9 +3,9 @@ Fuzz the installed ``dynamics_node`` with 10,000 seeded, partly malformed ``join
 
 The node (mobile manipulator, every coordinate actuated) receives good messages (full
 states in shuffled name order, partial ones, some without velocities, some with unknown
-extra names, stamps out of order, huge but finite values such as 1e300) and bad ones (NaN
-or infinite positions/velocities, mismatched array lengths, duplicate names, empty
-messages).  This process replays the node's documented merge rules (coordinates by name,
+extra names, stamps out of order, large values up to the documented limit of 1e6) and bad
+ones (NaN or infinite positions/velocities, finite values beyond 1e6 such as 1e300,
+mismatched array lengths, duplicate names, empty messages).  This process replays the node's documented merge rules (coordinates by name,
 bad messages skipped, no velocities = zero velocity) and evaluates the core
 (:class:`~serialdyn_ros.core.evaluate.NumericModel` of the same description, the same
 compiled kernel loaded from the node's cache, and :mod:`serialdyn_ros.core.control`) at
@@ -62,15 +62,16 @@ TERMS = ('inertia', 'coriolis', 'gravity', 'commands')
 DEPTH = 10_000
 GOOD_STAMP = 1_000_000      # good stamps count up from here; out-of-order ones lie below
 FINAL = Time(sec=3_000_000, nanosec=5)
+STATE_LIMIT = 1e6           # the node's documented bound on |position| and |velocity|
 BAD_KINDS = ('nan position', 'inf velocity', '-inf position', 'short positions',
              'long velocities', 'bad efforts', 'duplicate names', 'empty message',
-             'names without positions')
+             'names without positions', 'huge positions', 'huge velocities')
 GOOD_KINDS = ('full', 'full no velocity', 'partial', 'partial no velocity',
               'extra unknown names', 'unknown names only', 'out of order stamp',
-              'zero stamp', 'huge positions', 'huge velocities')
+              'zero stamp', 'large positions', 'large velocities')
 WEIGHTS = {'full': 30, 'full no velocity': 4, 'partial': 10, 'partial no velocity': 3,
            'extra unknown names': 4, 'unknown names only': 3, 'out of order stamp': 6,
-           'zero stamp': 1, 'huge positions': 2, 'huge velocities': 2,
+           'zero stamp': 1, 'large positions': 2, 'large velocities': 2,
            **{kind: 4 for kind in BAD_KINDS}}
 
 
@@ -131,10 +132,16 @@ def make_messages(coordinates: List[str], seed: int = SEED,
             stamp = Time()
         if kind == 'huge positions':
             j = int(rng.integers(0, n))
-            positions[j] = float(rng.choice([1e300, -1e300, 1e154, 1e20]))
+            positions[j] = float(rng.choice([1e300, -1e300, 1e154, 1e20, 1.0000001e6]))
         if kind == 'huge velocities':
             j = int(rng.integers(0, n))
-            velocities[j] = float(rng.choice([1e300, -1e300, 1e154, 1e20]))
+            velocities[j] = float(rng.choice([1e300, -1e300, 1e154, 1e20, -1.0000001e6]))
+        if kind == 'large positions':
+            j = int(rng.integers(0, n))
+            positions[j] = float(rng.choice([1e3, -1e5, 1e6, -1e6]))
+        if kind == 'large velocities':
+            j = int(rng.integers(0, n))
+            velocities[j] = float(rng.choice([1e3, -1e5, 1e6, -1e6]))
         if kind == 'nan position':
             positions[int(rng.integers(0, n))] = math.nan
         if kind == 'inf velocity':
@@ -186,8 +193,8 @@ class Replay:
         if count == 0 or pos.size != count or vel.size not in (0, count) or \
                 len(msg.effort) not in (0, count) or len(set(names)) != count:
             return None
-        if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(vel)):
-            return None
+        if not np.all(np.abs(pos) <= STATE_LIMIT) or not np.all(np.abs(vel) <= STATE_LIMIT):
+            return None                     # NaN, inf or beyond the documented limit
         known = 0
         for i, name in enumerate(names):
             j = self.index.get(name)

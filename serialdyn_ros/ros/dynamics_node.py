@@ -95,6 +95,9 @@ DEFAULT_KD = 20.0
 EXPORT_TERMS = ('M_cp', 'M_LS', 'M', 'G', 'K', 'B')
 EXPORT_LEVELS = ('none', 'fast', 'full')
 WATCHDOG_PERIOD = 0.05
+# |position| and |velocity| above this (m, rad, m/s, rad/s, modal units) are refused: no
+# robot gets there, and squares of such values overflow the terms to inf.
+STATE_LIMIT = 1e6
 NAME_CACHE_LIMIT = 64
 SWAP_TIMEOUT = 30.0
 _NEVER = -math.inf
@@ -743,6 +746,13 @@ class DynamicsNode(Node):
                                   f'({sum(self._invalid_reasons.values())} so far)',
                                   throttle_duration_sec=5.0)
 
+    @staticmethod
+    def _state_problem(pos: np.ndarray, vel: np.ndarray) -> str:
+        """Name why a message's positions/velocities were refused."""
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            return 'NaN or infinite position/velocity'
+        return f'position/velocity beyond +-{STATE_LIMIT:g}'
+
     def _count(self, key: str) -> None:
         self._counters[key] = self._counters.get(key, 0) + 1
 
@@ -763,8 +773,10 @@ class DynamicsNode(Node):
         key = tuple(names)
         if key not in rt.name_cache and len(set(key)) != count:
             return self._invalid('duplicate names')
-        if not math.isfinite(pos.sum()) or (vel.shape[0] and not math.isfinite(vel.sum())):
-            return self._invalid('NaN or infinite position/velocity')
+        # One comparison per array rejects NaN (compares false), inf and beyond-range values.
+        if not np.abs(pos).max() <= STATE_LIMIT or \
+                (vel.shape[0] and not np.abs(vel).max() <= STATE_LIMIT):
+            return self._invalid(self._state_problem(pos, vel))
         src, dst, known = rt.map_names(key)
         if not known:
             self._count('ignored_unknown')
