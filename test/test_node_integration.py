@@ -317,18 +317,19 @@ def test_missing_velocity_counts_as_zero(io, model):
 
 
 def test_bad_messages_are_skipped_and_counted(io, model):
-    """NaN, mismatched lengths, duplicates and empty messages give no output."""
+    """NaN, beyond +-1e6, mismatched lengths, duplicates and empty messages: no output."""
     names = list(model.coordinates)
     nan = _state_msg(names, [0.1, float('nan'), 0, 0, 0, 0], [0.0] * 6)
     short = _state_msg(names, [0.1] * 5, [0.0] * 6)
     dup = _state_msg(names[:5] + ['base_x'], [0.2] * 6, [0.0] * 6)
     empty = _state_msg([], [], [])
+    huge = _state_msg(names, [0.1] * 6, [0.0, 0.0, 2e6, 0.0, 0.0, 0.0])
     before = _describe(io['ros'])['statistics']['invalid_messages']
     since = io['inbox']['M'].mark()
-    for msg in (nan, short, dup, empty):
+    for msg in (nan, short, dup, empty, huge):
         io['states'].publish(msg)
     reasons = ('NaN or infinite position/velocity', 'mismatched array lengths',
-               'duplicate names', 'no names')
+               'duplicate names', 'no names', 'position/velocity beyond +-1e+06')
 
     def counted():
         now = _describe(io['ros'])['statistics']['invalid_messages']
