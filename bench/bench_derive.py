@@ -180,11 +180,7 @@ def main(argv=None) -> int:
             + '\n\n"Old design" is the previous start: symengine LLVM `Lambdify` of M, G and '
             'of the symbolic Christoffel C (no cache).  Cold start = derive + generate C '
             '(with CSE) + compile (gcc); warm = hash-verify + load the cached library.')
-    output = common.output_path(args)
-    if output:
-        common.write_section('derive', common.section(
-            'derive', 'Derivation and start-up (targets 3, 4)', body,
-            COMMAND + (' --quick' if args.quick else '')), output)
+    common.publish(args, 'derive', 'Derivation and start-up (targets 3, 4)', body, COMMAND)
     return 0
 
 

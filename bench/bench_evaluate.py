@@ -154,11 +154,8 @@ def main(argv=None) -> int:
             'the batch rows write into preallocated arrays (`out=`) as the Pinocchio loop '
             'does, except the row that says "allocating".  The batch kernel evaluates '
             f'{max(v["lanes"] for v in figures.values())} states at once (SIMD lanes).')
-    output = common.output_path(args)
-    if output:
-        common.write_section('evaluate', common.section(
-            'evaluate', 'Numeric evaluation vs Pinocchio (targets 1, 2)', body,
-            COMMAND + (' --quick' if args.quick else '')), output)
+    common.publish(args, 'evaluate', 'Numeric evaluation vs Pinocchio (targets 1, 2)', body,
+                   COMMAND)
     return 0
 
 

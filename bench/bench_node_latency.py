@@ -415,24 +415,20 @@ def main(argv=None) -> int:
                      f'{len(TERM_TOPICS)} per command', '-', 'context'))
     text = common.table(rows)
     print(text)
-    output = common.output_path(args)
-    if output:
-        terms = ('and publishes M, C, G, K q and the two coupling blocks for every message '
-                 '(the listener subscribes them)' if not args.no_terms else
-                 'and publishes only the efforts')
-        body = (f'{text}\n\nThe node runs with an empty model cache {terms}.  The relay '
-                '(`bench/relay_node.py`, default executor) subscribes JointState and '
-                'publishes 36 doubles.  One source feeds them in turn, '
-                f'{stats["segments"]} segments of {stats["segment"]:.0f} s in the order '
-                'node, relay, relay, node, ... (each target idle while the other runs), so '
-                'each is measured without the other one\'s load.  The listener takes raw '
-                'CDR bytes (no conversion) with rclpy\'s EventsExecutor.  A command is '
-                'matched to its input through the `~/computed_torque` message published '
-                'with it (same efforts, carries the input stamp).  Lost = stamps published '
-                'to the target that never came back on its `~/commands`.')
-        common.write_section('node', common.section(
-            'node', 'Node latency vs a bare relay (target 5)', body,
-            COMMAND + (' --quick' if args.quick else '')), output)
+    terms = ('and publishes M, C, G, K q and the two coupling blocks for every message '
+             '(the listener subscribes them)' if not args.no_terms else
+             'and publishes only the efforts')
+    body = (f'{text}\n\nThe node runs with an empty model cache {terms}.  The relay '
+            '(`bench/relay_node.py`, default executor) subscribes JointState and '
+            'publishes 36 doubles.  One source feeds them in turn, '
+            f'{stats["segments"]} segments of {stats["segment"]:.0f} s in the order '
+            'node, relay, relay, node, ... (each target idle while the other runs), so '
+            'each is measured without the other one\'s load.  The listener takes raw '
+            'CDR bytes (no conversion) with rclpy\'s EventsExecutor.  A command is '
+            'matched to its input through the `~/computed_torque` message published '
+            'with it (same efforts, carries the input stamp).  Lost = stamps published '
+            'to the target that never came back on its `~/commands`.')
+    common.publish(args, 'node', 'Node latency vs a bare relay (target 5)', body, COMMAND)
     return 0
 
 

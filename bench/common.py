@@ -176,6 +176,15 @@ def output_path(args) -> Optional[Path]:
     return None if args.quick else DOC
 
 
+def publish(args, name: str, title: str, body: str, command: str) -> Optional[Path]:
+    """Write section ``name`` where ``args`` say (nothing in --quick mode without --output)."""
+    output = output_path(args)
+    if not output:
+        return None
+    return write_section(name, section(name, title, body,
+                                       command + (' --quick' if args.quick else '')), output)
+
+
 def status(met: bool) -> str:
     """Return 'met' or 'NOT met'."""
     return 'met' if met else 'NOT met'
