@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any, Callable, Dict, Mapping
 
 import numpy as np
+from numpy.testing import assert_allclose
 import yaml
 
 from serialdyn_ros.core.compose import compose
@@ -366,3 +367,10 @@ def random_rigid_text(seed: int, large_joints: int = 2, small_joints: int = 3,
            'large_arm': arm('large_arm', 'a', large_joints),
            'small_arm': arm('small_arm', 'b', small_joints)}
     return yaml.safe_dump(doc, sort_keys=False)
+
+
+def assert_same(actual, desired, rtol, label=''):
+    """Assert equality relative to the largest entry of ``desired``."""
+    desired = np.asarray(desired, dtype=float)
+    scale = max(float(np.max(np.abs(desired))), 1e-12)
+    assert_allclose(actual, desired, rtol=rtol, atol=rtol * scale, err_msg=label)

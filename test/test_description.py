@@ -495,15 +495,21 @@ VALUES = st.recursive(SCALARS, lambda inner: st.one_of(
 MUTATION = st.tuples(st.sampled_from(PATHS), st.one_of(st.just(DELETE), VALUES))
 
 
-@settings(max_examples=300, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(MUTATION, min_size=1, max_size=3))
-def test_random_mutations_load_or_raise_description_error(mutations):
+def mutated_doc(mutations):
+    """Return the base document with the applicable mutations applied (others skipped)."""
     doc = base_doc()
     for keys, value in mutations:
         try:
             doc = mutate(doc, keys, value)
         except (KeyError, IndexError, TypeError):
             continue
+    return doc
+
+
+@settings(max_examples=300, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(MUTATION, min_size=1, max_size=3))
+def test_random_mutations_load_or_raise_description_error(mutations):
+    doc = mutated_doc(mutations)
     try:
         system = system_from_document(doc)
     except DescriptionError as error:
@@ -524,12 +530,7 @@ def test_random_yaml_text_loads_or_raises_description_error(text):
 @settings(max_examples=100, deadline=2000)
 @given(st.lists(MUTATION, min_size=1, max_size=2))
 def test_mutated_yaml_round_trip(mutations):
-    doc = base_doc()
-    for keys, value in mutations:
-        try:
-            doc = mutate(doc, keys, value)
-        except (KeyError, IndexError, TypeError):
-            continue
+    doc = mutated_doc(mutations)
     text = yaml.safe_dump(doc)
     try:
         load_system(text)

@@ -41,18 +41,12 @@ import pytest
 
 from reference_model import ReferenceModel
 import systems
+from systems import assert_same
 
 CASES = ('case51', 'case52', 'case52_flat')
 STATES = 10
 DIFFERENCES = 1e-7
 DRIFT = 1e-7
-
-
-def assert_same(actual, desired, rtol, label=''):
-    """Assert equality relative to the largest entry of ``desired``."""
-    desired = np.asarray(desired, dtype=float)
-    scale = max(float(np.max(np.abs(desired))), 1e-12)
-    assert_allclose(actual, desired, rtol=rtol, atol=rtol * scale, err_msg=label)
 
 
 def directional(f, q, direction, step=1e-4):

@@ -34,18 +34,12 @@ from reference_model import (cantilever_root, equivalent_points, ReferenceModel,
                              rodrigues, rotation_rpy)
 from serialdyn_ros.core.evaluate import NumericModel
 import systems
+from systems import assert_same
 
 PAPER_CASES = ('case51', 'case52', 'case52_flat')
 STATES = 10
 EXACT = 1e-11
 DIFFERENCES = 1e-7
-
-
-def assert_same(actual, desired, rtol, label=''):
-    """Assert equality relative to the largest entry of ``desired``."""
-    desired = np.asarray(desired, dtype=float)
-    scale = max(float(np.max(np.abs(desired))), 1e-12)
-    assert_allclose(actual, desired, rtol=rtol, atol=rtol * scale, err_msg=label)
 
 
 def central_gradient(f, q, step=1e-6):
