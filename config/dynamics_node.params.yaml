@@ -4,8 +4,9 @@
 #   ros2 launch serialdyn_ros dynamics.launch.py params_file:=<this file>
 #
 # Read-only parameters (a change means re-deriving; ~/reload re-reads the files):
-#   system_file, large_arm, small_arm, cache_dir, command_joints, qos_depth, executor,
-#   diagnostics_period.
+#   system_file, large_arm, small_arm, large_arm_root_link, large_arm_tip_link,
+#   small_arm_root_link, small_arm_tip_link, small_arm_from_topic, cache_dir,
+#   command_joints, qos_depth, executor, diagnostics_period.
 # Changeable at run time without re-deriving: values.*, gravity, kp, kd, max_effort,
 #   state_timeout, prediction_time, max_condition, publish_terms, export_simplify,
 #   export_terms.
@@ -53,6 +54,15 @@ dynamics_node:
             mass: m6
             com: [L6c + 0.02, 0, 0]
             inertia: {ixx: I6x, iyy: I6y, izz: I6z}
+
+    # An arm may also be given as URDF XML (text starting with "<") in large_arm/small_arm;
+    # the chain runs from <arm>_root_link to <arm>_tip_link ("" = from system_file's
+    # section if it is URDF-based, else the URDF's root link and the end of an unbranched
+    # chain).  Or the small arm comes from the URDF on a topic (transient local), as
+    # robot_state_publisher publishes it (then leave small_arm empty):
+    # small_arm_root_link: base_link
+    # small_arm_tip_link: tool0
+    # small_arm_from_topic: /robot_description
 
     # Parameter values (defaults from the description; write numbers, e.g. 3.0).
     values:

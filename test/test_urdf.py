@@ -626,3 +626,123 @@ def test_symbolic_tip_after_fixed_joints_is_refused():
     """A parametric tip cannot be folded into numeric fixed joints."""
     small_arm_error({'urdf': 'urdf/ur5.urdf', 'root_link': 'base_link', 'tip_link': 'tool0',
                      'tip': {'xyz': [0, 0, 'L3']}}, 'must be numeric')
+
+
+# --------------------------------------------------------------------------------------
+# URDF text in place of an arm section (the node's parameters, robot_description)
+# --------------------------------------------------------------------------------------
+
+
+def chain_urdf(*joints):
+    """Return a URDF of the joints ``(name, type, parent, child)``, its links of 1 kg."""
+    links = dict.fromkeys(link for _, _, parent, child in joints for link in (parent, child))
+    return ('<robot name="chain">' + ''.join(_link(name, 1.0) for name in links)
+            + ''.join(_joint(name, kind, parent, child, axis='0 0 1')
+                      for name, kind, parent, child in joints) + '</robot>')
+
+
+FIELDS = ('small_arm_root_link', 'small_arm_tip_link')
+
+
+@pytest.mark.parametrize('text', [
+    '<robot name="x"/>',
+    '  \n\t<?xml version="1.0"?>\n<robot name="x"/>',
+    '\ufeff<!-- generated --><robot name="x"/>',
+    '<launch/>',                 # XML: refused as a URDF with the wrong root, not as YAML
+])
+def test_xml_text_is_detected(text):
+    """Text whose first non-blank character is '<' is URDF XML."""
+    assert urdf.is_urdf_text(text)
+
+
+@pytest.mark.parametrize('text', [
+    '', '   ', 'name: arm\njoints: []\n', '{name: arm, joints: []}', '/tmp/arm.yaml',
+    '<<: {name: arm}\njoints: []\n', None, b'<robot name="x"/>', 3,
+])
+def test_yaml_paths_and_other_values_are_not_urdf(text):
+    """YAML (also one starting with a merge key), paths and non-strings are not URDF text."""
+    assert not urdf.is_urdf_text(text)
+
+
+def test_single_chain_ends_are_detected():
+    """Root = the link without a parent joint; tip = the end of the unbranched chain."""
+    text = chain_urdf(('world_joint', 'fixed', 'world', 'base'),
+                      ('j1', 'revolute', 'base', 'l1'), ('f1', 'fixed', 'l1', 'l1b'),
+                      ('j2', 'prismatic', 'l1b', 'l2'), ('tcp_joint', 'fixed', 'l2', 'tcp'))
+    assert urdf.default_chain_ends(text) == ('world', 'tcp')
+    assert urdf.default_chain_ends(text, 'base') == ('base', 'tcp')
+    assert urdf.default_chain_ends(text, 'l1', fields=FIELDS) == ('l1', 'tcp')
+    assert urdf.default_chain_ends(text, '', 'l2') == ('world', 'l2')
+    section = urdf.urdf_text_arm(text, path='small_arm', fields=FIELDS)
+    assert section == {'urdf_xml': text, 'root_link': 'world', 'tip_link': 'tcp'}
+    arm = urdf.expand_urdf_arms({'small_arm': section})['small_arm']
+    assert arm['name'] == 'chain'
+    assert [j['name'] for j in arm['joints']] == ['j1', 'j2']
+
+
+def test_branching_tree_names_the_setting_and_lists_the_leaves():
+    """A branch below the root (fixed joints count) asks for the tip, listing the leaves."""
+    # synthetic_urdf: l1 carries l1b (the chain), a camera (fixed) and a fan (continuous)
+    with pytest.raises(DescriptionError) as caught:
+        urdf.default_chain_ends(synthetic_urdf(), fields=FIELDS)
+    error = caught.value
+    assert error.path == 'small_arm_tip_link'
+    assert "branches at link 'l1'" in error.reason
+    assert 'set small_arm_tip_link' in error.reason
+    listed = error.reason.split('leaf links ')[1]
+    assert sorted(name.strip(" '") for name in listed.split(',')) == \
+        ['camera_optical', 'fan', 'tcp']
+    # only fixed joints branch: the UR5 has base (below base_link), ee_link and tool0
+    # (both fixed to wrist_3_link)
+    with pytest.raises(DescriptionError, match="branches at link 'base_link'.*'ee_link', "
+                                               "'tool0', 'base'$") as caught:
+        urdf.default_chain_ends(read_text(UR5_COPY), fields=FIELDS)
+    assert caught.value.path == 'small_arm_tip_link'
+    # below the branch point the chain is single again
+    assert urdf.default_chain_ends(synthetic_urdf(), 'l2') == ('l2', 'tcp')
+
+
+@pytest.mark.parametrize('text, root_link, match', [
+    (chain_urdf(('j1', 'revolute', 'a', 'b'), ('j2', 'revolute', 'c', 'd')), '',
+     r"small_arm_root_link: the URDF has 2 root links \('a', 'c'\): set small_arm_root_link"),
+    (chain_urdf(('j1', 'revolute', 'a', 'b')), 'b',
+     "small_arm_root_link: no joint below link 'b'"),
+    (chain_urdf(('j1', 'revolute', 'a', 'b')), 'nope',
+     "small_arm_root_link: no link 'nope' in the URDF"),
+    ('<robot name="x"><link name="a">', '', 'small_arm: invalid XML'),
+])
+def test_bad_roots_and_xml_name_the_setting(text, root_link, match):
+    """Several roots, a leaf root, an unknown root and malformed XML are refused."""
+    with pytest.raises(DescriptionError, match=match):
+        urdf.urdf_text_arm(text, root_link=root_link, path='small_arm', fields=FIELDS)
+
+
+def test_urdf_text_keeps_the_replaced_urdf_section():
+    """URDF text replacing a URDF-based section keeps its fields; given ends override."""
+    base = {'name': 'ur5', 'urdf': 'urdf/ur5.urdf', 'root_link': 'base_link',
+            'tip_link': 'tool0', 'tip': {'xyz': [0, 0, 0.1]},
+            'flexible_links': {'forearm_link': {'length': 0.39}}}
+    text = read_text(UR5_COPY)
+    section = urdf.urdf_text_arm(text, base)
+    assert section == {'urdf_xml': text, 'name': 'ur5', 'root_link': 'base_link',
+                       'tip_link': 'tool0', 'tip': {'xyz': [0, 0, 0.1]},
+                       'flexible_links': {'forearm_link': {'length': 0.39}}}
+    section = urdf.urdf_text_arm(text, base, root_link='shoulder_link', tip_link='wrist_3_link')
+    assert (section['root_link'], section['tip_link']) == ('shoulder_link', 'wrist_3_link')
+    # a plain (joints) section keeps nothing: the chain ends are the defaults
+    with pytest.raises(DescriptionError, match='small_arm_tip_link: .*branches'):
+        urdf.urdf_text_arm(text, {'name': 'arm', 'joints': []}, fields=FIELDS)
+    section = urdf.urdf_text_arm(text, {'name': 'arm', 'joints': []}, '', 'tool0')
+    assert section == {'urdf_xml': text, 'root_link': 'world', 'tip_link': 'tool0'}
+
+
+def test_chain_ends_apply_only_to_urdf_sections():
+    """Chain ends for a joints section are refused, naming the setting."""
+    with pytest.raises(DescriptionError, match='small_arm_tip_link: is set, but small_arm '
+                                               'is not given by a URDF'):
+        urdf.with_chain_ends({'name': 'arm', 'joints': []}, '', 'tool0', path='small_arm',
+                             fields=FIELDS)
+    section = {'urdf': 'urdf/ur5.urdf', 'root_link': 'base_link', 'tip_link': 'tool0'}
+    assert urdf.with_chain_ends(section) is section
+    assert urdf.with_chain_ends(section, 'shoulder_link') == dict(section,
+                                                                  root_link='shoulder_link')

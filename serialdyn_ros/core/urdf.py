@@ -17,6 +17,17 @@ In a system YAML an arm may be given as a URDF instead of a ``joints:`` list::
 values) before the loader validates the document, so every check of the loader applies
 to them as well; :func:`arm_from_urdf` builds one :class:`~.description.Arm` directly.
 
+**URDF text in place of a section** (the node's ``large_arm``/``small_arm`` parameters and
+``robot_description`` messages).  :func:`is_urdf_text` tells URDF XML from YAML by
+content: the first character after blanks (and a byte-order mark) is ``<``, which starts
+an XML declaration, a comment or the ``<robot>`` element but no YAML mapping (``<<``, a
+YAML merge key, is not XML).  :func:`urdf_text_arm` makes it an ``urdf_xml`` section:
+``name``, ``flexible_links``, ``tip``, ``root_link`` and ``tip_link`` come from the section
+it replaces when that one is URDF-based, chain ends given explicitly win, and missing
+ones come from :func:`default_chain_ends`: ``root_link`` is the URDF's root link, and
+``tip_link`` the end of the chain below it when the tree there does not branch (fixed
+joints count); if it branches, the error lists the leaf links to choose from.
+
 **The chain.**  The joints on the tree path ``root_link -> tip_link`` become the arm,
 base to tip.  ``revolute`` and ``continuous`` joints become revolute joints and
 ``prismatic`` joints stay prismatic, each named like its URDF joint (the coordinate name
@@ -107,6 +118,9 @@ _IDENTIFIER = re.compile(r'[A-Za-z_][A-Za-z0-9_]*')
 _DOCTYPE = re.compile(rb'<!\s*(DOCTYPE|ENTITY)', re.IGNORECASE)
 _PARSER_LOCK = threading.Lock()
 _RIGHT_ANGLES = {0: 0.0, 1: 'pi/2', 2: 'pi', -1: '-pi/2', -2: '-pi'}
+_BLANKS = '\ufeff \t\r\n'
+# Fields of a URDF-based section kept when URDF text replaces the section.
+_KEPT_KEYS = ('name', 'flexible_links', 'tip', 'root_link', 'tip_link')
 
 UrdfSource = Union[str, bytes, 'os.PathLike[str]']
 Matrix = np.ndarray
@@ -151,9 +165,7 @@ def arm_from_urdf(urdf_xml_or_path: UrdfSource, root_link: str, tip_link: str, *
     the spec's ``flexible:`` fields, which (like ``tip``) may use the names of
     ``parameters`` (name -> default value).  ``path`` prefixes error messages.
     """
-    if isinstance(urdf_xml_or_path, (bytes, bytearray)) or (
-            isinstance(urdf_xml_or_path, str) and urdf_xml_or_path.lstrip('\ufeff \t\r\n')
-            .startswith('<')):
+    if isinstance(urdf_xml_or_path, (bytes, bytearray)) or is_urdf_text(urdf_xml_or_path):
         xml, reference = urdf_xml_or_path, None
     else:
         xml, reference = None, urdf_xml_or_path
@@ -295,10 +307,12 @@ def parse_urdf(xml: Union[str, bytes], *, where: str = '', path: str = '') -> An
     Parse URDF text safely and return the ``urdf_parser_py`` robot.
 
     Refuse texts over :data:`MAX_URDF_BYTES`, malformed XML, any ``DOCTYPE`` (entity
-    declarations, XML bombs) and a root element other than ``<robot>``.
+    declarations, XML bombs) and a root element other than ``<robot>``.  Blanks (and a
+    byte-order mark) before the first ``<`` of a text are dropped, as
+    :func:`is_urdf_text` skips them (an XML declaration must come first).
     """
     if isinstance(xml, str):
-        data = xml.encode('utf-8', 'surrogatepass')
+        data = xml.lstrip(_BLANKS).encode('utf-8', 'surrogatepass')
     elif isinstance(xml, (bytes, bytearray)):
         data = bytes(xml)
     else:
@@ -349,6 +363,145 @@ def parse_urdf(xml: Union[str, bytes], *, where: str = '', path: str = '') -> An
         finally:
             xml_core.on_error, xml_reflection.on_error = saved
     return robot
+
+
+# --------------------------------------------------------------------------------------
+# URDF text in place of an arm section
+# --------------------------------------------------------------------------------------
+
+
+def is_urdf_text(text: Any) -> bool:
+    """
+    Return whether ``text`` is URDF XML (rather than YAML or a path), by its content.
+
+    True when the first character after blanks and a byte-order mark is ``<`` (an XML
+    declaration, a comment or the root element) and the text does not start with ``<<``
+    (a YAML merge key).  The root element is checked when the text is parsed: any other
+    than ``<robot>`` is an error, not YAML.
+    """
+    if not isinstance(text, str):
+        return False
+    start = text.lstrip(_BLANKS)
+    return start.startswith('<') and not start.startswith('<<')
+
+
+def is_urdf_arm(section: Any) -> bool:
+    """Return whether an arm section is given by a URDF (``urdf`` or ``urdf_xml`` key)."""
+    return isinstance(section, Mapping) and ('urdf' in section or 'urdf_xml' in section)
+
+
+def with_chain_ends(section: Any, root_link: str = '', tip_link: str = '', *,
+                    path: str = '', fields: Tuple[str, str] = ('root_link', 'tip_link')
+                    ) -> Any:
+    """
+    Return a URDF arm section with the non-empty ``root_link``/``tip_link`` set in it.
+
+    ``fields`` name the two settings in errors (the node's ``small_arm_root_link``, ...);
+    setting one for a section that is not URDF-based (``path`` names it) is an error.
+    """
+    if not root_link and not tip_link:
+        return section
+    if not is_urdf_arm(section):
+        field = fields[0] if root_link else fields[1]
+        raise DescriptionError(field, f'is set, but {path or "the arm"} is not given by a '
+                                      'URDF (give URDF XML, or urdf: in its section)')
+    ends = {'root_link': root_link, 'tip_link': tip_link}
+    return dict(section, **{key: value for key, value in ends.items() if value})
+
+
+def urdf_text_arm(xml: str, base: Any = None, root_link: str = '', tip_link: str = '', *,
+                  path: str = '', fields: Tuple[str, str] = ('root_link', 'tip_link')
+                  ) -> Dict[str, Any]:
+    """
+    Return the arm section (``urdf_xml`` form) of an arm given as URDF text.
+
+    ``base`` is the section it replaces: when that is URDF-based, its ``name``,
+    ``flexible_links``, ``tip``, ``root_link`` and ``tip_link`` are kept.  Non-empty
+    ``root_link``/``tip_link`` override, and chain ends still missing come from
+    :func:`default_chain_ends` (``fields`` name them in its errors).
+    """
+    section: Dict[str, Any] = {'urdf_xml': xml}
+    if is_urdf_arm(base):
+        section.update({key: base[key] for key in _KEPT_KEYS if key in base})
+    section = with_chain_ends(section, root_link, tip_link, path=path, fields=fields)
+    if 'root_link' not in section or 'tip_link' not in section:
+        section['root_link'], section['tip_link'] = default_chain_ends(
+            xml, section.get('root_link', ''), section.get('tip_link', ''), path=path,
+            fields=fields)
+    return section
+
+
+def default_chain_ends(xml: Union[str, bytes], root_link: str = '', tip_link: str = '', *,
+                       path: str = '', fields: Tuple[str, str] = ('root_link', 'tip_link')
+                       ) -> Tuple[str, str]:
+    """
+    Return ``(root_link, tip_link)`` of the arm of a URDF, the empty ones defaulted.
+
+    ``root_link`` defaults to the root link of the URDF (the link that is no joint's
+    child) and ``tip_link`` to the end of the chain below ``root_link``, when no link
+    there has more than one child joint (fixed joints count).  Otherwise raise
+    :class:`DescriptionError` naming the setting to give (``fields``: the names of the
+    root and the tip setting) and listing the leaf links below ``root_link``.
+    """
+    robot = parse_urdf(xml, path=path)
+    builder = _ChainBuilder(robot, '', path, path)
+    root_field, tip_field = fields
+    if root_link:
+        root = _text(root_link, root_field)
+        if root not in builder.links:
+            raise DescriptionError(root_field, f'no link {root!r} in the URDF (links: '
+                                               f'{_names(builder.links)})')
+    else:
+        roots = [name for name in builder.links if name not in builder.parent_joint]
+        if len(roots) != 1:
+            found = f'{len(roots)} root links ({_names(roots)})' if roots else 'no root link'
+            raise DescriptionError(root_field, f'the URDF has {found}: set {root_field} to '
+                                               "the link of the arm's base")
+        root = roots[0]
+    if tip_link:
+        return root, _text(tip_link, tip_field)
+    link, seen = root, {root}
+    while True:
+        below = builder.child_joints.get(link, [])
+        if len(below) > 1:
+            raise DescriptionError(tip_field, f'the URDF tree below {root!r} branches at '
+                                              f'link {link!r} (joints '
+                                              f'{_names([j.name for j in below])}): set '
+                                              f'{tip_field} to the link that ends the arm, '
+                                              f'one of the leaf links '
+                                              f'{_names(_leaves(builder, root))}')
+        if not below:
+            break
+        link = below[0].child
+        if link in seen:
+            raise DescriptionError(tip_field, f'the joints below {root!r} form a loop')
+        seen.add(link)
+    if link == root:
+        raise DescriptionError(root_field, f'no joint below link {root!r} in the URDF: set '
+                                           f"{root_field} to the link of the arm's base")
+    return root, link
+
+
+def _leaves(builder: '_ChainBuilder', root: str) -> List[str]:
+    """Return the links without child joints below ``root``, in depth-first order."""
+    leaves, stack, seen = [], [root], set()
+    while stack:
+        link = stack.pop()
+        if link in seen:
+            continue
+        seen.add(link)
+        below = builder.child_joints.get(link, [])
+        if not below:
+            leaves.append(link)
+        stack.extend(joint.child for joint in reversed(below))
+    return leaves
+
+
+def _names(names: Sequence[str], limit: int = 20) -> str:
+    """Return names as a quoted, comma-separated list of at most ``limit`` entries."""
+    names = list(names)
+    shown = ', '.join(repr(n) for n in names[:limit])
+    return shown + (', ...' if len(names) > limit else '')
 
 
 # --------------------------------------------------------------------------------------

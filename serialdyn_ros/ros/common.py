@@ -2,8 +2,9 @@
 Share the small ROS-side helpers of the nodes: description loading, layouts, statistics.
 
 Nothing here computes physics; it resolves ``package://`` paths with ament_index_python,
-merges the inline ``large_arm``/``small_arm`` YAML sections into a description document,
-builds preallocated ``Float64MultiArray`` messages and keeps timing statistics.
+merges the inline ``large_arm``/``small_arm`` sections (YAML or URDF XML) into a
+description document, builds preallocated ``Float64MultiArray`` messages and keeps timing
+statistics.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import hashlib
 import json
 import os
 from pathlib import Path
-from typing import Any, Callable, Dict, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -21,11 +22,15 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from serialdyn_ros.core.cache import default_cache_dir  # noqa: F401 (re-exported for the nodes)
 from serialdyn_ros.core.description import (
     DescriptionError, read_document, System, system_from_document)
+from serialdyn_ros.core.urdf import is_urdf_text, urdf_text_arm, with_chain_ends
 
 PACKAGE = 'serialdyn_ros'
 DEFAULT_SYSTEM = 'mobile_manipulator.yaml'
 PACKAGE_URL = 'package://'
 SECTIONS = ('large_arm', 'small_arm')
+# The parameters naming the ends of an arm's URDF chain (see load_description).
+CHAIN_END_PARAMETERS = ('large_arm_root_link', 'large_arm_tip_link', 'small_arm_root_link',
+                        'small_arm_tip_link')
 CONFIGS = ('mobile_manipulator', 'macro_micro')
 
 
@@ -82,28 +87,46 @@ def resolve_path(text: str) -> str:
     return os.path.abspath(os.path.expanduser(text))
 
 
-def load_description(system_file: str, large_arm: str = '', small_arm: str = ''
+def load_description(system_file: str, large_arm: str = '', small_arm: str = '',
+                     chain_ends: Optional[Mapping[str, str]] = None
                      ) -> Tuple[Dict[Any, Any], System]:
     """
     Return ``(document, system)`` from a description file and optional inline sections.
 
-    ``large_arm``/``small_arm`` are YAML text (or a path to a YAML file) of that section,
-    either the section's mapping itself (``name``, ``joints``, ``tip``) or a mapping with the
-    single key ``large_arm``/``small_arm``; when non-empty they replace the section of the
-    file.  Raise :class:`DescriptionError` (field path in the message) on any problem.
+    ``large_arm``/``small_arm`` are URDF XML (told apart by content, see
+    :func:`~serialdyn_ros.core.urdf.is_urdf_text`), or YAML text (or a path to a YAML file)
+    of that section, either the section's mapping itself (``name``, ``joints``, ``tip``) or
+    a mapping with the single key ``large_arm``/``small_arm``; when non-empty they replace
+    the section of the file.  ``chain_ends`` maps the names of
+    :data:`CHAIN_END_PARAMETERS` to link names ('' = not set) for URDF-based sections;
+    for URDF XML, unset ones come from the file's section if it is URDF-based, else from
+    :func:`~serialdyn_ros.core.urdf.default_chain_ends`.  Raise :class:`DescriptionError`
+    (field path or parameter name in the message) on any problem.
     """
+    ends = dict(chain_ends or {})
+    unknown = sorted(set(ends) - set(CHAIN_END_PARAMETERS))
+    if unknown:
+        raise ValueError(f'unknown chain end settings: {", ".join(unknown)}')
     path = resolve_path(system_file)
     doc = read_document(path)
     for key, text in zip(SECTIONS, (large_arm, small_arm)):
-        if not text or not text.strip():
+        fields = (f'{key}_root_link', f'{key}_tip_link')
+        root_link, tip_link = (ends.get(field) or '' for field in fields)
+        if is_urdf_text(text):
+            doc[key] = urdf_text_arm(text, doc.get(key), root_link, tip_link, path=key,
+                                     fields=fields)
             continue
-        try:
-            section = read_document(text, what=key)
-        except DescriptionError as error:
-            raise DescriptionError(key, f'(inline parameter) {error}') from None
-        if set(section) == {key}:
-            section = section[key]
-        doc[key] = section
+        if text and text.strip():
+            try:
+                section = read_document(text, what=key)
+            except DescriptionError as error:
+                raise DescriptionError(key, f'(inline parameter) {error}') from None
+            if set(section) == {key}:
+                section = section[key]
+            doc[key] = section
+        if root_link or tip_link:
+            doc[key] = with_chain_ends(doc.get(key), root_link, tip_link, path=key,
+                                       fields=fields)
     return doc, system_from_document(doc, source=path)
 
 

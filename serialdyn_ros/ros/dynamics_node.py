@@ -47,6 +47,16 @@ Conventions (also in the README):
 * ``~/reload`` and ``~/export`` are served by a helper node ``<name>_worker`` in its own
   thread (so that deriving or printing never blocks the joint-state callback); the new
   model is swapped in on the main executor thread (by its 20 Hz timer).
+* ``large_arm``/``small_arm`` may hold URDF XML instead of YAML (told apart by content);
+  the ``<arm>_root_link``/``<arm>_tip_link`` parameters give the chain's ends (see
+  :func:`serialdyn_ros.ros.common.load_description`).
+* With ``small_arm_from_topic`` the small arm comes from URDF messages on that topic
+  (``std_msgs/String``, reliable and transient local, as robot_state_publisher's
+  ``robot_description``), received by the worker node: each new description is derived
+  there and swapped in like a reload, an identical one is ignored and a bad one is logged
+  and refused (the running model stays).  Until the first one arrives there is no model:
+  nothing is published but ``/diagnostics`` ("waiting for <topic>"), the services answer
+  with ``success = false`` and a throttled log line repeats the wait.
 """
 
 from __future__ import annotations
@@ -83,9 +93,11 @@ from serialdyn_ros.core.description import DescriptionError, System, system_from
 from serialdyn_ros.core.expressions import evaluate
 from serialdyn_ros.core.pipeline import build_model
 from serialdyn_ros.core.simulate import taylor_prediction
+from serialdyn_ros.core.urdf import is_urdf_text
 from serialdyn_ros.ros.common import (
-    ArrayMessage, default_cache_dir, default_system_file, document_hash, load_description,
-    EXECUTORS, run_node, SerializedTemplate, time_to_seconds, TimingStats)
+    ArrayMessage, CHAIN_END_PARAMETERS, default_cache_dir, default_system_file,
+    document_hash, EXECUTORS, load_description, run_node, SerializedTemplate,
+    time_to_seconds, TimingStats)
 from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
 
 NODE_NAME = 'dynamics_node'
@@ -100,6 +112,7 @@ WATCHDOG_PERIOD = 0.05
 STATE_LIMIT = 1e6
 NAME_CACHE_LIMIT = 64
 SWAP_TIMEOUT = 30.0
+WAITING_LOG_PERIOD = 5.0
 _NEVER = -math.inf
 
 
@@ -286,10 +299,11 @@ class Runtime:
 
 
 class _Swap:
-    """Carry a derived runtime from the worker thread to the executor thread."""
+    """Carry a derived runtime (and its small arm's URDF text) to the executor thread."""
 
-    def __init__(self, runtime: Runtime) -> None:
+    def __init__(self, runtime: Runtime, description: Optional[str] = None) -> None:
         self.runtime = runtime
+        self.description = description
         self.done = threading.Event()
         self.ok = False
         self.message = ''
@@ -319,21 +333,60 @@ class DynamicsNode(Node):
         self._swaps: 'queue.Queue[_Swap]' = queue.Queue()
         self._read_dynamic_parameters()
         self.executor_kind = self._check_executor(self.get_parameter('executor').value)
-        runtime = self._build_runtime()
         self._user_values: Dict[str, float] = {}
-        self._declare_value_parameters(runtime, {})
-        self._apply_startup_values(runtime)
-        self._rt = runtime
+        # small_arm_from_topic: the topic, and the URDF text of the installed small arm
+        self._topic = self._description_topic()
+        self._description: Optional[str] = None
+        # None until the first description arrives on the topic (then always a model)
+        self._rt: Optional[Runtime] = None
+        if not self._topic:
+            runtime = self._build_runtime()
+            self._declare_value_parameters(runtime, {})
+            self._apply_startup_values(runtime)
+            self._rt = runtime
+        else:
+            self._check_system_file()
         self._create_interfaces()
         self.add_on_set_parameters_callback(self.parameters_callback)
-        self._publish_coordinates()
+        if self._rt is not None:
+            self._publish_coordinates()
+            self.get_logger().info(self._ready_message(self._rt))
+        else:
+            self.get_logger().info(f'waiting for the small arm (URDF) on {self._topic}')
         # Keep the garbage collector off the long-lived objects (models, rclpy, sympy):
         # a full collection over them stalls the 1 kHz loop for milliseconds.
         gc.freeze()
-        self.get_logger().info(
-            f'model {runtime.system.name!r} ready: {runtime.size} coordinates '
-            f'({", ".join(runtime.coordinates)}), commands for '
-            f'{", ".join(runtime.command_joints)}; loaded in {runtime.load_seconds:.2f} s')
+
+    @staticmethod
+    def _ready_message(runtime: Runtime) -> str:
+        return (f'model {runtime.system.name!r} ready: {runtime.size} coordinates '
+                f'({", ".join(runtime.coordinates)}), commands for '
+                f'{", ".join(runtime.command_joints)}; loaded in {runtime.load_seconds:.2f} s')
+
+    def _check_system_file(self) -> None:
+        """Refuse to wait for the small arm when the rest of the description is bad."""
+        system_file = self.get_parameter('system_file').value
+        ends = {name: self.get_parameter(name).value for name in CHAIN_END_PARAMETERS
+                if name.startswith('large_arm')}
+        try:
+            load_description(system_file, self.get_parameter('large_arm').value, '', ends)
+        except DescriptionError as error:
+            raise StartupError(f'cannot load the system description '
+                               f'({system_file or "default"}): {error}') from None
+
+    def _description_topic(self) -> str:
+        """Return the resolved ``small_arm_from_topic`` ('' = off); check the combination."""
+        topic = self.get_parameter('small_arm_from_topic').value.strip()
+        if not topic:
+            return ''
+        if self.get_parameter('small_arm').value.strip():
+            raise StartupError('small_arm and small_arm_from_topic are both set: give the '
+                               'small arm one way')
+        try:
+            return self.resolve_topic_name(topic)
+        except Exception as error:  # noqa: B902 - rclpy's name errors have no common base
+            raise StartupError(f'small_arm_from_topic: invalid topic name {topic!r}: '
+                               f'{error}') from None
 
     # -- parameters ---------------------------------------------------------------------
     def _declare_static_parameters(self) -> None:
@@ -346,12 +399,21 @@ class DynamicsNode(Node):
         self.declare_parameter('system_file', default_system_file(), desc(
             'System description YAML: an absolute path or package://<pkg>/<path>. Default: '
             "the package's config/mobile_manipulator.yaml." + reload_note, True))
-        self.declare_parameter('large_arm', '', desc(
-            'Inline YAML of the large_arm section; when set it replaces the one in '
-            'system_file.' + reload_note, True))
-        self.declare_parameter('small_arm', '', desc(
-            'Inline YAML of the small_arm section; when set it replaces the one in '
-            'system_file.' + reload_note, True))
+        for arm in ('large_arm', 'small_arm'):
+            self.declare_parameter(arm, '', desc(
+                f'Inline YAML of the {arm} section, or URDF XML (text starting with "<"); '
+                'when set it replaces the one in system_file.' + reload_note, True))
+        for name in CHAIN_END_PARAMETERS:
+            arm, _, end = name.partition('_arm_')
+            self.declare_parameter(name, '', desc(
+                f"URDF link at the {end.split('_')[0]} of the {arm} arm's chain, for an arm "
+                "given by a URDF ('' = from system_file's section if it is URDF-based, else "
+                "the URDF's root link / the end of an unbranched chain)." + reload_note,
+                True))
+        self.declare_parameter('small_arm_from_topic', '', desc(
+            'Topic (std_msgs/String, transient local, e.g. /robot_description) whose URDF '
+            'gives the small arm; each new message re-derives and swaps the model. "" = off. '
+            'Read-only.', True))
         self.declare_parameter('cache_dir', default_cache_dir(), desc(
             'Directory of the derived-model cache ("" = no cache).' + reload_note, True))
         self.declare_parameter('command_joints', [], desc(
@@ -583,14 +645,17 @@ class DynamicsNode(Node):
                 name, value = param.name, param.value
                 if name.startswith(VALUE_PREFIX):
                     symbol = name[len(VALUE_PREFIX):]
+                    if rt is None:
+                        raise ValueError(f'{name}: no model yet (waiting for {self._topic})')
                     if symbol not in rt.model.values:
                         raise ValueError(f'{name}: not a parameter of the current model')
                     values[symbol] = _number(value, name)
                 elif name == 'gravity':
                     updates['gravity'] = self._check_gravity(value)
                 elif name in ('kp', 'kd'):
-                    updates[name] = broadcast_gains(_numbers(value, name), len(rt.actuated),
-                                                    name)
+                    # without a model the gains are checked when the model arrives
+                    updates[name] = None if rt is None else broadcast_gains(
+                        _numbers(value, name), len(rt.actuated), name)
                     updates[name + '_values'] = _numbers(value, name)
                 elif name in ('max_effort', 'state_timeout'):
                     updates[name] = self._check_non_negative(value, name)
@@ -611,8 +676,9 @@ class DynamicsNode(Node):
         if values or 'gravity' in updates or 'max_condition' in updates:
             gravity = updates.get('gravity', self._gravity)
             bound = updates.get('max_condition', self._max_condition)
-            reason = self._try_values(rt, values, gravity, check_only=False,
-                                      max_condition=bound)
+            reason = '' if rt is None else self._try_values(rt, values, gravity,
+                                                            check_only=False,
+                                                            max_condition=bound)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
             self._gravity = gravity
@@ -627,7 +693,8 @@ class DynamicsNode(Node):
             self._kd, self._kd_values = updates['kd'], updates['kd_values']
         if 'max_condition' in updates:
             self._max_condition = updates['max_condition']
-            self._rt.solver.max_condition = self._max_condition
+            if self._rt is not None:
+                self._rt.solver.max_condition = self._max_condition
         if 'max_effort' in updates:
             self._max_effort = updates['max_effort']
         if 'state_timeout' in updates:
@@ -642,15 +709,23 @@ class DynamicsNode(Node):
             self._export_terms = updates['export_terms']
 
     # -- model --------------------------------------------------------------------------
-    def _build_runtime(self) -> Runtime:
-        """Load the description parameters and derive (or load) the model."""
+    def _build_runtime(self, small_arm: Optional[str] = None) -> Runtime:
+        """
+        Load the description parameters and derive (or load) the model.
+
+        ``small_arm`` (URDF text from the topic) replaces the ``small_arm`` parameter; with
+        ``small_arm_from_topic`` it defaults to the installed description.
+        """
         start = time.monotonic()
         system_file = self.get_parameter('system_file').value
         large_arm = self.get_parameter('large_arm').value
-        small_arm = self.get_parameter('small_arm').value
+        if small_arm is None:
+            small_arm = ((self._description or '') if self._topic
+                         else self.get_parameter('small_arm').value)
+        ends = {name: self.get_parameter(name).value for name in CHAIN_END_PARAMETERS}
         cache_dir = self.get_parameter('cache_dir').value
         try:
-            doc, system = load_description(system_file, large_arm, small_arm)
+            doc, system = load_description(system_file, large_arm, small_arm, ends)
         except DescriptionError as error:
             raise StartupError(f'cannot load the system description '
                                f'({system_file or "default"}): {error}') from None
@@ -712,6 +787,12 @@ class DynamicsNode(Node):
                                     self.reload_callback)
         self._worker.create_service(Trigger, self.resolve_service_name('~/export'),
                                     self.export_callback)
+        if self._topic:
+            latched = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self._worker.create_subscription(String, self._topic, self.description_callback,
+                                             latched)
         self._worker_executor = SingleThreadedExecutor(context=self.context)
         self._worker_executor.add_node(self._worker)
         self._worker_thread = threading.Thread(target=self._spin_worker,
@@ -761,6 +842,8 @@ class DynamicsNode(Node):
         start = time.perf_counter()
         self._period_inputs += 1
         rt = self._rt
+        if rt is None:
+            return None
         names = msg.name
         count = len(names)
         if count == 0:
@@ -887,6 +970,11 @@ class DynamicsNode(Node):
     def reference_callback(self, msg: JointTrajectory) -> None:
         """Accept a desired trajectory (or setpoint) for actuated joints, by name."""
         rt = self._rt
+        if rt is None:
+            self._count('reference_rejected')
+            self.get_logger().warning(f'rejected a reference: no model yet (waiting for '
+                                      f'{self._topic})', throttle_duration_sec=5.0)
+            return
         start = time_to_seconds(msg.header.stamp)
         if start == 0.0:
             start = self.get_clock().now().nanoseconds * 1e-9
@@ -910,6 +998,10 @@ class DynamicsNode(Node):
         self._wanted_terms = [pub.get_subscription_count() > 0
                               for pub in self._term_publishers]
         self.swap_callback()
+        if self._rt is None:
+            self.get_logger().warning(f'waiting for the robot description on {self._topic} '
+                                      '(no outputs until it arrives)',
+                                      throttle_duration_sec=WAITING_LOG_PERIOD)
         self.watchdog_callback()
         now = time.monotonic()
         if now >= self._next_diagnostics:
@@ -921,7 +1013,7 @@ class DynamicsNode(Node):
         """Stop commanding (one zero command) when actuated joint states went stale."""
         rt = self._rt
         timeout = self._state_timeout
-        if timeout <= 0.0 or not rt.ready:
+        if rt is None or timeout <= 0.0 or not rt.ready:
             self._stale_joints = ()
             return
         age = time.monotonic() - rt.last_rx[rt.r]
@@ -953,16 +1045,22 @@ class DynamicsNode(Node):
         self._period_start = now
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [self._model_status(rt),
-                      self._input_status(rt, input_rate),
-                      self._controller_status(rt, update_rate, stats)]
+        if rt is None:
+            msg.status = [self._status('model', DiagnosticStatus.WARN,
+                                       f'waiting for {self._topic}', {
+                                           'reload_failures': self._reload_errors,
+                                           'last_reload': self._last_reload_message})]
+        else:
+            msg.status = [self._model_status(rt),
+                          self._input_status(rt, input_rate),
+                          self._controller_status(rt, update_rate, stats)]
         self._pub_diagnostics.publish(msg)
 
     def _status(self, what: str, level: bytes, message: str,
                 values: Dict[str, Any]) -> DiagnosticStatus:
         return DiagnosticStatus(
             level=level, name=f'{self.get_name()}: {what}', message=message,
-            hardware_id=self._rt.system.name,
+            hardware_id='' if self._rt is None else self._rt.system.name,
             values=[KeyValue(key=k, value=_text(v)) for k, v in values.items()])
 
     def _model_status(self, rt: Runtime) -> DiagnosticStatus:
@@ -1072,6 +1170,8 @@ class DynamicsNode(Node):
     def describe_callback(self, request: Trigger.Request,
                           response: Trigger.Response) -> Trigger.Response:
         """Return coordinates, joints, parameters, model data and statistics as JSON."""
+        if self._rt is None:
+            return self._no_model(response)
         try:
             response.message = json.dumps(self.describe_document(), default=_text)
             response.success = True
@@ -1084,6 +1184,8 @@ class DynamicsNode(Node):
                         response: Trigger.Response) -> Trigger.Response:
         """Return the closed-form terms as JSON (worker thread; cached per model)."""
         rt = self._rt
+        if rt is None:
+            return self._no_model(response)
         terms, level = self._export_terms, self._export_level
         key = (terms, level)
         try:
@@ -1100,26 +1202,62 @@ class DynamicsNode(Node):
     def reload_callback(self, request: Trigger.Request,
                         response: Trigger.Response) -> Trigger.Response:
         """Re-read the description and re-derive in the worker thread; swap on success."""
+        if self._rt is None:
+            return self._no_model(response)
         try:
             runtime = self._build_runtime()
         except Exception as error:  # noqa: B902 - any failure keeps the old model
             return self._reload_failed(response, error)
-        job = _Swap(runtime)
-        self._swaps.put(job)
-        if not job.done.wait(SWAP_TIMEOUT):
-            return self._reload_failed(response, TimeoutError('the executor did not swap '
-                                                              'the model in time'))
-        response.success = job.ok
-        response.message = job.message
+        response.success, response.message = self._swap(runtime, self._description)
         return response
 
-    def _reload_failed(self, response: Trigger.Response, error: Exception) -> Trigger.Response:
+    def description_callback(self, msg: String) -> None:
+        """Derive the small arm of a new URDF from the topic (worker thread); swap it in."""
+        text = msg.data
+        if text == self._description:
+            self.get_logger().info(f'ignored an unchanged robot description on {self._topic}')
+            return
+        try:
+            if not is_urdf_text(text):
+                raise StartupError('not URDF XML (it must start with "<")')
+            runtime = self._build_runtime(small_arm=text)
+        except Exception as error:  # noqa: B902 - any failure keeps the old model
+            self._note_failure(error, f'refused the robot description on {self._topic}')
+            return
+        self._swap(runtime, text)
+
+    def _swap(self, runtime: Runtime, description: Optional[str]) -> Tuple[bool, str]:
+        """Hand a runtime to the executor thread and wait; return ``(ok, message)``."""
+        job = _Swap(runtime, description)
+        self._swaps.put(job)
+        if not job.done.wait(SWAP_TIMEOUT):
+            return False, self._note_failure(TimeoutError('the executor did not swap the '
+                                                          'model in time'))
+        return job.ok, job.message
+
+    def _no_model(self, response: Trigger.Response) -> Trigger.Response:
+        response.success = False
+        response.message = f'no model yet: waiting for the robot description on {self._topic}'
+        return response
+
+    def _failure_prefix(self) -> str:
+        if self._rt is None:
+            return 'reload failed, no model yet'
+        return 'reload failed, keeping the current model'
+
+    def _note_failure(self, error: Exception, context: str = '') -> str:
+        """Count, log and return the message of a failed reload."""
         self._reload_errors += 1
         reason = str(error) or type(error).__name__
-        self._last_reload_message = f'reload failed, keeping the current model: {reason}'
+        if context:
+            reason = f'{context}: {reason}'
+        self._last_reload_message = f'{self._failure_prefix()}: {reason}'
         self.get_logger().error(self._last_reload_message)
+        return self._last_reload_message
+
+    def _reload_failed(self, response: Trigger.Response, error: Exception) -> Trigger.Response:
         response.success = False
-        response.message = self._last_reload_message
+        response.message = self._note_failure(error)
         return response
 
     def swap_callback(self) -> None:
@@ -1133,7 +1271,7 @@ class DynamicsNode(Node):
                 self._install(job)
             except Exception as error:  # noqa: B902 - keep the old model, report
                 job.ok = False
-                job.message = f'reload failed, keeping the current model: {error}'
+                job.message = f'{self._failure_prefix()}: {error}'
             if not job.ok:
                 self._reload_errors += 1
                 self.get_logger().error(job.message)
@@ -1142,6 +1280,8 @@ class DynamicsNode(Node):
 
     def _install(self, job: _Swap) -> None:
         new, old = job.runtime, self._rt
+        if old is None:
+            return self._install_first(job)
         values = {}
         for name in new.model.parameter_names:
             if name in self._user_values:
@@ -1178,12 +1318,37 @@ class DynamicsNode(Node):
             self._bypass_parameter_checks = False
         self._kp, self._kd = kp, kd
         self._rt = new
+        self._description = job.description
         self._reloads += 1
         self._publish_coordinates()
         gc.freeze()
         job.ok = True
         job.message = (f'reloaded {new.system.name!r}: {new.size} coordinates, '
                        f'{len(new.actuated)} actuated, in {new.load_seconds:.2f} s')
+        self.get_logger().info(job.message)
+
+    def _install_first(self, job: _Swap) -> None:
+        """Install the first model (from the topic) as the start-up would have."""
+        new = job.runtime
+        declared = [n for n in new.model.parameter_names
+                    if not self.has_parameter(VALUE_PREFIX + n)]
+        self._bypass_parameter_checks = True
+        try:
+            self._declare_value_parameters(new, {})
+            self._apply_startup_values(new)
+        except StartupError as error:
+            for name in declared:
+                self.undeclare_parameter(VALUE_PREFIX + name)
+            self._user_values.clear()
+            job.ok, job.message = False, f'{self._failure_prefix()}: {error}'
+            return
+        finally:
+            self._bypass_parameter_checks = False
+        self._rt = new
+        self._description = job.description
+        self._publish_coordinates()
+        gc.freeze()
+        job.ok, job.message = True, self._ready_message(new)
         self.get_logger().info(job.message)
 
 
