@@ -25,6 +25,7 @@ setup(
     extras_require={
         'test': ['pytest', 'hypothesis', 'pin', 'example-robot-data'],
         'plot': ['matplotlib'],
+        'record': ['mcap-ros2-support'],
     },
     zip_safe=True,
     maintainer='serialdyn developers',

@@ -19,6 +19,10 @@ mobile_manipulator, free        0.2 rad or m (bounded)  0.1 to 0.6 mrad on an id
 The lockstep runs are deterministic (the simulator steps once per answer), so their bounds
 are tight.  The free-running loop (commands through ``~/commands``) depends on how fast the
 machine schedules four Python processes, so that run only checks that it stays bounded.
+
+One more lockstep run writes a tracking record and an MCAP file (``--record-tracking``,
+``--mcap``); the file is read back with mcap-ros2-support's decoder and compared with the
+record and with rclpy's deserialization of the same bytes.
 """
 
 import json
@@ -128,3 +132,159 @@ def test_closed_loop_demo_converges(installed_prefix, cache_home, tmp_path, conf
     assert summary['samples'] > 300, output
     assert summary['dynamics_node']['compute_ms']['p50_ms'] > 0.0
     assert 'RMS error' in output and 'compute time per update' in output
+
+
+
+def _stamp(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+RECORDED = {'config': 'macro_micro', 'duration': 2.0, 'rate': 1000.0}
+
+
+@pytest.fixture(scope='module')
+def recorded_run(installed_prefix, cache_home, tmp_path_factory):
+    """Run the demo once (lockstep) with --json, --record-tracking and --mcap."""
+    pytest.importorskip('mcap')
+    pytest.importorskip('mcap_ros2')
+    folder = tmp_path_factory.mktemp('recorded-run')
+    files = {'summary': folder / 'summary.json', 'record': folder / 'tracking.json',
+             'mcap': folder / 'run.mcap'}
+    demo = ros_helpers.Process(
+        ros_helpers.executable(installed_prefix, 'demo'),
+        ['--config', RECORDED['config'], '--duration', str(RECORDED['duration']),
+         '--json', str(files['summary']), '--record-tracking', str(files['record']),
+         '--mcap', str(files['mcap'])],
+        ros_helpers.node_env(installed_prefix, cache_home), folder / 'logs')
+    code = demo.wait(180.0)
+    output = demo.output()
+    assert code == 0, output
+    assert 'tracking record of ' in output and f'to {files["mcap"]}' in output, output
+    return {**files, 'output': output, 'folder': folder}
+
+
+@pytest.mark.integration
+def test_demo_tracking_record_matches_its_summary_and_plots(recorded_run, capsys):
+    """
+    The tracking record holds every tracked sample; ``serialdyn plot`` draws it.
+
+    Its RMS per joint, computed here from the record, equals the summary's (accumulated
+    sample by sample by the monitor).
+    """
+    from serialdyn_ros.core.plotting import read_tracking_record
+    config, duration, rate = RECORDED['config'], RECORDED['duration'], RECORDED['rate']
+    output = recorded_run['output']
+    summary = json.loads(recorded_run['summary'].read_text())
+    tracked = read_tracking_record(recorded_run['record'])
+    system = system_from_document(ros_helpers.document(config))
+    joints = [j.name for arm in (system.large_arm, system.small_arm) for j in arm.joints]
+    assert list(tracked.joints) == joints and tracked.units == ('rad',) * len(joints)
+    # every sample the monitor tracked (it may miss some of its best-effort joint_states)
+    assert len(tracked.time) == summary['samples'] > 0.25 * duration * rate, output
+    assert tracked.time[0] == 0.0 and tracked.time[-1] >= duration, output
+    rms = np.sqrt(np.mean(tracked.error ** 2, axis=0))
+    assert_allclose(rms, [summary['rms'][j] for j in joints], rtol=1e-9)
+
+    pytest.importorskip('matplotlib')
+    from serialdyn_ros import cli
+    png = recorded_run['folder'] / 'tracking.png'
+    status = cli.main(['plot', config, '--what', 'tracking', '--input',
+                       str(recorded_run['record']), '--output', str(png)])
+    assert status == 0, capsys.readouterr()
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+@pytest.mark.integration
+def test_demo_mcap_holds_the_run_for_an_independent_decoder(recorded_run):
+    """
+    The MCAP file, read with mcap's reader and mcap-ros2-support's decoder (not rclpy's).
+
+    Every recorded channel has its schema; the joint_states stamps cover the tracked span
+    at the simulator's rate; each tracked sample's measured positions are the decoded
+    positions of the joint_states message of the same stamp, which rclpy deserializes from
+    the same bytes to the same values; the recorded mass matrices are symmetric positive
+    definite.
+    """
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from serialdyn_ros.core.plotting import read_tracking_record
+    from serialdyn_ros.ros.demo import CLOCK_TOPIC, RECORDED_TOPICS
+
+    config, rate = RECORDED['config'], RECORDED['rate']
+    tracked = read_tracking_record(recorded_run['record'])
+    origin = json.loads(recorded_run['record'].read_text())['stamp_origin']
+    system = system_from_document(ros_helpers.document(config))
+    joints = list(tracked.joints)
+
+    with open(recorded_run['mcap'], 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == 'ros2'
+        mcap_summary = reader.get_summary()
+        channels = {c.topic: c for c in mcap_summary.channels.values()}
+        expected = {topic: t for topic, t, _ in RECORDED_TOPICS + (CLOCK_TOPIC,)}
+        assert set(channels) == set(expected)
+        for topic, channel in channels.items():
+            schema = mcap_summary.schemas[channel.schema_id]
+            package = expected[topic].__module__.split('.')[0]
+            assert schema.name == f'{package}/msg/{expected[topic].__name__}', topic
+            assert (schema.encoding, channel.message_encoding) == ('ros2msg', 'cdr'), topic
+        counts = {topic: mcap_summary.statistics.channel_message_counts.get(c.id, 0)
+                  for topic, c in channels.items()}
+        for topic in ('/joint_states', '/dynamics_node/commands',
+                      '/dynamics_node/computed_torque', '/dynamics_node/inertia',
+                      '/dynamics_node/reference', '/diagnostics', '/clock',
+                      '/dynamics_node/coordinates'):
+            assert counts[topic] > 0, (topic, counts)
+        states, inertia, coordinates = [], [], None
+        for _, channel, message, decoded in reader.iter_decoded_messages(
+                topics=['/joint_states', '/dynamics_node/inertia',
+                        '/dynamics_node/coordinates']):
+            if channel.topic == '/joint_states':
+                states.append((message.data, decoded))
+            elif channel.topic == '/dynamics_node/inertia':
+                inertia.append(decoded)
+            else:
+                coordinates = json.loads(decoded.data)
+    assert len(states) == counts['/joint_states']
+
+    # joint_states at the simulator's rate over the tracked span (lockstep: one per period)
+    stamps = np.array([_stamp(d) for _, d in states])
+    span = stamps[(stamps >= origin - 1e-6) & (stamps <= origin + tracked.time[-1] + 1e-6)]
+    steps = tracked.time[-1] * rate + 1
+    unique = len(np.unique(np.round(span * rate)))
+    assert 0.95 * steps <= unique <= steps + 1, (unique, steps, counts)
+
+    # the tracked samples are the recorded messages of the same stamps
+    wanted = origin + tracked.time
+    order = np.argsort(stamps, kind='stable')
+    after = np.clip(np.searchsorted(stamps[order], wanted), 1, len(stamps) - 1)
+    nearer = np.where(np.abs(stamps[order][after - 1] - wanted)
+                      < np.abs(stamps[order][after] - wanted), after - 1, after)
+    found = order[nearer]
+    hit = np.abs(stamps[found] - wanted) < 1e-5
+    assert hit.mean() > 0.95, (hit.mean(), counts)
+    names = list(states[0][1].name)
+    index = [names.index(j) for j in joints]
+    decoded_q = np.array([np.asarray(states[k][1].position)[index] for k in found[hit]])
+    assert np.all(np.isfinite(decoded_q))
+    assert_allclose(decoded_q, tracked.measured[hit], rtol=0.0, atol=0.0)
+    for data, decoded in states[::50]:
+        ours = deserialize_message(data, JointState)
+        assert list(ours.name) == list(decoded.name)
+        assert_allclose(np.asarray(decoded.position), np.asarray(ours.position), rtol=0,
+                        atol=0)
+        assert_allclose(np.asarray(decoded.velocity), np.asarray(ours.velocity), rtol=0,
+                        atol=0)
+
+    # the recorded mass matrices are symmetric positive definite, N x N as labelled
+    assert coordinates['coordinates'] == list(system.coordinate_names)
+    size = len(system.coordinate_names)
+    for msg in inertia[::100]:
+        rows, cols = (d.size for d in msg.layout.dim)
+        assert rows == cols == size
+        M = np.asarray(msg.data).reshape(rows, cols)
+        assert_allclose(M, M.T, rtol=1e-12, atol=1e-12)
+        assert np.linalg.eigvalsh(M).min() > 0.0

@@ -307,6 +307,24 @@ def test_non_finite_and_invalid_json_records(tmp_path):
         plotting.write_tracking_record(path, [0.0], ['a'], [[0.0]], [[np.inf]])
 
 
+def test_extra_keys_are_written_and_ignored_by_the_reader(tmp_path):
+    """A record may carry more keys; they cannot replace its own or hold NaN."""
+    path = plotting.write_tracking_record(tmp_path / 'run.json', [0.0, 0.5], ['a'],
+                                          [[1.0], [2.0]], [[1.5], [2.0]],
+                                          extra={'stamp_origin': 1.7e9, 'run': 'x'})
+    document = json.loads(path.read_text())
+    assert (document['stamp_origin'], document['run']) == (1.7e9, 'x')
+    record = plotting.read_tracking_record(path)
+    assert_allclose(record.error, [[-0.5], [0.0]])
+    with pytest.raises(plotting.TrackingRecordError, match="extra: 'time' is a key of"):
+        plotting.write_tracking_record(path, [0.0], ['a'], [[0.0]], [[0.0]],
+                                       extra={'time': [1.0]})
+    with pytest.raises(plotting.TrackingRecordError, match='extra: not a finite JSON'):
+        plotting.write_tracking_record(path, [0.0], ['a'], [[0.0]], [[0.0]],
+                                       extra={'stamp_origin': float('nan')})
+    assert json.loads(path.read_text()) == document  # the failed writes left it as it was
+
+
 # -- without matplotlib ---------------------------------------------------------------------
 
 def test_missing_matplotlib_is_a_clear_error(capsys, tmp_path, monkeypatch):

@@ -68,6 +68,8 @@ ANNOTATE_UP_TO = 14
 DPI = 120
 BLOCK_EDGE = '#111111'
 COLORMAP = 'RdBu_r'
+#: The keys of a tracking record that :func:`record_from_document` reads.
+RECORD_KEYS = ('time', 'joints', 'desired', 'measured', 'units', 'title')
 
 PathLike = Union[str, 'os.PathLike[str]']
 
@@ -393,16 +395,27 @@ def write_tracking_record(path: PathLike, time: Sequence[float], joints: Sequenc
                           desired: Sequence[Sequence[float]],
                           measured: Sequence[Sequence[float]],
                           units: Optional[Sequence[str]] = None,
-                          title: Optional[str] = None) -> Path:
+                          title: Optional[str] = None,
+                          extra: Optional[Mapping[str, Any]] = None) -> Path:
     """
     Check and write a tracking record to ``path`` as JSON; return the path.
 
     ``time`` has S samples, ``joints`` n names, ``desired`` and ``measured`` are S x n
-    (lists or numpy arrays).  The file is replaced atomically.
+    (lists or numpy arrays).  ``extra`` holds more keys (JSON values, finite numbers) that
+    readers ignore; it may not redefine the record's own keys.  The file is replaced
+    atomically.
     """
     record = tracking_record(time, joints, desired, measured, units, title)
+    document = record.to_document()
+    for key, value in (extra or {}).items():
+        if key in RECORD_KEYS:
+            raise TrackingRecordError(f'extra: {key!r} is a key of the record itself')
+        document[key] = value
     path = Path(path)
-    text = json.dumps(record.to_document(), allow_nan=False)
+    try:
+        text = json.dumps(document, allow_nan=False)
+    except (TypeError, ValueError) as error:
+        raise TrackingRecordError(f'extra: not a finite JSON value ({error})') from None
     # a sibling temporary file (created with the umask's permissions, unlike mkstemp's 0600)
     temporary = path.with_name(f'.{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp')
     try:

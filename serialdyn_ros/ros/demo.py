@@ -25,6 +25,18 @@ stamp, prints the tracking error once a second and, at the end, a summary (RMS e
 joint, update rate, compute time p50/p99 from ``/dynamics_node/describe``).  Exit code 0 on
 success (also when interrupted: Ctrl-C ends the run early with the summary so far), 1 if a
 process failed, 2 if ``--max-rms`` was exceeded.
+
+``--record-tracking FILE.json`` writes every tracked sample as a tracking record
+(:mod:`serialdyn_ros.core.plotting`: time since the start of tracking, desired and measured
+position of every actuated joint, in rad or m; ``stamp_origin`` is the ``joint_states``
+stamp of time 0), which ``serialdyn plot SYSTEM --what tracking --input FILE.json`` draws.
+``--mcap FILE.mcap`` records the run's topics (:data:`RECORDED_TOPICS`, and ``/clock`` in
+lockstep) with their message definitions to an MCAP file (:mod:`serialdyn_ros.ros.record`,
+needs ``pip install 'serialdyn_ros[record]'``) that Foxglove and PlotJuggler open; the log
+time of a message is the wall-clock time it was received, its header stamp the simulated
+time.  Subscribing to the term topics makes the dynamics node compute and publish them:
+the lockstep loop then takes 1.3 to 2 times the wall time in runs here, and with
+``--realtime`` the extra load acts on the loop; ``--mcap-no-terms`` leaves them out.
 """
 
 from __future__ import annotations
@@ -43,15 +55,22 @@ from typing import Dict, List, Optional, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
+from rcl_interfaces.msg import Log
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import (
+    DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy)
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from serialdyn_ros.core.plotting import TrackingRecordError, write_tracking_record
 from serialdyn_ros.ros.common import config_path, CONFIGS, load_description, time_to_seconds
+from serialdyn_ros.ros.record import (
+    DefinitionError, RecordingUnavailable, require_mcap, TopicRecorder)
 from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
 
 #: Gains and simulation settings per embedded configuration (natural frequency sqrt(kp),
@@ -63,6 +82,37 @@ PRESETS: Dict[str, Dict[str, float]] = {
 DEFAULT_PRESET = {'kp': 100.0, 'kd': 20.0, 'max_step': 5e-4}
 STARTUP_TIMEOUT = 120.0
 STOP_TIMEOUT = 10.0
+#: QoS of the recorded topics: the 1 kHz streams best effort with a deep queue (no
+#: acknowledgements that could slow the loop), the rest reliable, ~/coordinates latched.
+_STREAM = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
+                     reliability=ReliabilityPolicy.BEST_EFFORT)
+_EVENTS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
+                     reliability=ReliabilityPolicy.RELIABLE)
+_LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Topics written by ``--mcap``: (topic, message type, QoS of the recorder).
+RECORDED_TOPICS = (
+    ('/joint_states', JointState, _STREAM),
+    ('/dynamics_node/reference', JointTrajectory, _EVENTS),
+    ('/dynamics_node/commands', Float64MultiArray, _STREAM),
+    ('/dynamics_node/computed_torque', JointState, _STREAM),
+    ('/dynamics_node/inertia', Float64MultiArray, _STREAM),
+    ('/dynamics_node/coriolis', Float64MultiArray, _STREAM),
+    ('/dynamics_node/gravity', Float64MultiArray, _STREAM),
+    ('/dynamics_node/stiffness_forces', Float64MultiArray, _STREAM),
+    ('/dynamics_node/coupling/inertia_load', Float64MultiArray, _STREAM),
+    ('/dynamics_node/coupling/inertia_coupling', Float64MultiArray, _STREAM),
+    ('/dynamics_node/coordinates', String, _LATCHED),
+    ('/diagnostics', DiagnosticArray, _EVENTS),
+    ('/rosout', Log, _EVENTS),
+)
+CLOCK_TOPIC = ('/clock', Clock, _STREAM)
+#: The dynamics node's term topics, left out by ``--mcap-no-terms``.
+TERM_TOPICS = frozenset(
+    f'/dynamics_node/{name}' for name in (
+        'inertia', 'coriolis', 'gravity', 'stiffness_forces', 'coupling/inertia_load',
+        'coupling/inertia_coupling'))
 
 
 def executable_dir() -> Path:
@@ -100,6 +150,17 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
                         help='exit with code 2 if any joint RMS error exceeds this')
     parser.add_argument('--json', default=None,
                         help='also write the summary as JSON to this file')
+    parser.add_argument('--record-tracking', metavar='FILE.json', default=None,
+                        help='write the tracked samples as a tracking record (desired and '
+                             'measured joints) for `serialdyn plot SYSTEM --what tracking '
+                             '--input FILE.json`')
+    parser.add_argument('--mcap', metavar='FILE.mcap', default=None,
+                        help='record the topics of the run to an MCAP file (Foxglove, '
+                             "PlotJuggler); needs pip install 'serialdyn_ros[record]'")
+    parser.add_argument('--mcap-no-terms', action='store_true',
+                        help='with --mcap, leave out ~/inertia, ~/coriolis, ~/gravity, '
+                             '~/stiffness_forces and ~/coupling/*: the dynamics node computes '
+                             'and publishes them only for a subscriber, which slows the loop')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS_DOMAIN_ID of the demo graph (default: inherited); use a '
                              'domain of its own on a shared machine, since stray nodes of the '
@@ -111,6 +172,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
         parser.error('--duration and --rate must be positive')
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         parser.error('--domain-id must be in 0..232')
+    if args.mcap_no_terms and args.mcap is None:
+        parser.error('--mcap-no-terms applies to --mcap only')
     return args
 
 
@@ -121,8 +184,13 @@ class Monitor(Node):
         """Subscribe to joint_states, the reference and /diagnostics."""
         super().__init__('demo_monitor')
         self.joints = tuple(joints)
+        #: (stamp, desired, measured) of every tracked sample, after :meth:`keep_samples`
+        self.samples: Optional[List[tuple]] = None
+        self.record_title: Optional[str] = None
+        self.record_units: Optional[List[str]] = None
         self.tracker = ReferenceTracker(self.joints)
         self.reference_seen = False
+        self.frozen = False
         self.states = 0
         self.sum_sq = np.zeros(len(self.joints))
         self.count = 0
@@ -147,6 +215,12 @@ class Monitor(Node):
                                  10)
         self.describe_client = self.create_client(Trigger, '/dynamics_node/describe')
 
+    def keep_samples(self, title: str, units: Sequence[str]) -> None:
+        """Keep every tracked sample for a tracking record with this title and units."""
+        self.samples = []
+        self.record_title = title
+        self.record_units = list(units)
+
     def reference_callback(self, msg: JointTrajectory) -> None:
         """Keep the reference exactly as the dynamics node receives it."""
         points = msg.points
@@ -170,7 +244,7 @@ class Monitor(Node):
             self._index = np.array([names.index(j) for j in self.joints])
             self._modal = np.array([i for i, n in enumerate(names) if n not in self.joints],
                                    dtype=int)
-        if not self.reference_seen:
+        if not self.reference_seen or self.frozen:
             return
         q = np.asarray(msg.position, dtype=float)
         stamp = time_to_seconds(msg.header.stamp)
@@ -180,7 +254,10 @@ class Monitor(Node):
             return
         self.last_stamp = stamp
         desired = self.tracker.sample(stamp)[0]
-        error = q[self._index] - desired
+        measured = q[self._index]
+        error = measured - desired
+        if self.samples is not None:
+            self.samples.append((stamp, desired, measured))
         self.sum_sq += error * error
         self.window_sq += error * error
         self.window_max = np.maximum(self.window_max, np.abs(error))
@@ -252,8 +329,30 @@ def _unit(joint_type: str) -> tuple:
     return ('mm', 1e3) if joint_type == 'prismatic' else ('mrad', 1e3)
 
 
+def _check_outputs(args: argparse.Namespace) -> Optional[str]:
+    """Return why an output option cannot be honoured, before anything starts, or None."""
+    if args.mcap is not None:
+        try:
+            require_mcap()
+        except RecordingUnavailable as error:
+            return f'--mcap: {error}'
+    for option, value in (('--record-tracking', args.record_tracking), ('--mcap', args.mcap)):
+        if value is None:
+            continue
+        folder = Path(value).resolve().parent
+        if Path(value).is_dir():
+            return f'{option}: {value!r} is a directory'
+        if not folder.is_dir():
+            return f'{option}: the folder of {value!r} does not exist'
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the three nodes, monitor the loop for ``args.duration`` s, print a summary."""
+    problem = _check_outputs(args)
+    if problem:
+        print(f'[demo] error: {problem}', file=sys.stderr)
+        return 1
     config = args.config
     preset = PRESETS.get(config, DEFAULT_PRESET)
     system_file = config_path(config) if config in CONFIGS else os.path.abspath(config)
@@ -302,10 +401,28 @@ def run(args: argparse.Namespace) -> int:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     rclpy.init()
     monitor = Monitor(joints)
+    if args.record_tracking is not None:
+        monitor.keep_samples(
+            f'{system.name}: demo tracking, {mode}, kp={kp:g} kd={kd:g}, sim {args.rate:g} Hz',
+            ['m' if types[j] == 'prismatic' else 'rad' for j in joints])
     executor = SingleThreadedExecutor()
     executor.add_node(monitor)
+    recorder: Optional[TopicRecorder] = None
     code = 0
     try:
+        if args.mcap is not None:
+            topics = [t for t in RECORDED_TOPICS
+                      if not (args.mcap_no_terms and t[0] in TERM_TOPICS)]
+            topics += [] if args.realtime else [CLOCK_TOPIC]
+            try:
+                recorder = TopicRecorder(args.mcap, topics, node_name='demo_recorder',
+                                         library='serialdyn_ros demo')
+            except (OSError, DefinitionError) as error:
+                print(f'[demo] error: --mcap: cannot record to {args.mcap!r}: '
+                      f'{getattr(error, "strerror", None) or error}', file=sys.stderr)
+                return 1
+            print(f'[demo] recording {len(recorder.topics)} topics to {args.mcap}',
+                  flush=True)
         for name in ('dynamics_node', 'sim_node'):
             processes[name] = _start(bindir / name, commands[name], log_dir, args.verbose)
         code = _wait_commanding(monitor, executor, processes, log_dir)
@@ -321,6 +438,8 @@ def run(args: argparse.Namespace) -> int:
             _summary(args, monitor, None, joints, monitor.units,
                      time.monotonic() - monitor.started)
     finally:
+        if recorder is not None:
+            code = _close_recording(recorder, args.mcap) or code
         codes = _stop(processes)
         bad = {n: c for n, c in codes.items() if c not in (0, None)}
         if bad and code == 0:
@@ -331,6 +450,21 @@ def run(args: argparse.Namespace) -> int:
         monitor.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _close_recording(recorder: TopicRecorder, path: str) -> int:
+    """Finish the MCAP file and print what it holds; return 1 if it could not be written."""
+    try:
+        recorder.close()
+    except OSError as error:
+        print(f'[demo] error: --mcap: cannot finish {path!r}: {error.strerror or error}',
+              file=sys.stderr)
+        return 1
+    counts = recorder.counts
+    print(f'[demo] recorded {sum(counts.values())} messages on '
+          f'{sum(1 for c in counts.values() if c)} topics to {path} '
+          f'({counts.get("/joint_states", 0)} joint_states)', flush=True)
+    return 0
 
 
 def _failed(processes: Dict[str, subprocess.Popen], log_dir: Path) -> Optional[str]:
@@ -387,6 +521,8 @@ def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir
     monitor.sum_sq[:] = 0.0
     monitor.count = 0
     monitor.first_stamp = None
+    if monitor.samples is not None:
+        monitor.samples.clear()
     monitor.take_window()
     described = _describe(monitor, executor) or {}
     monitor.updates_at_start = described.get('statistics', {}).get('updates', 0)
@@ -426,6 +562,8 @@ def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir
 
 
 def _summary(args, monitor: Monitor, executor, joints, units, wall: float) -> int:
+    # the summary covers the tracked span: nothing more accumulates while it is made
+    monitor.frozen = True
     rms = monitor.rms()
     elapsed = monitor.last_stamp - (monitor.first_stamp or monitor.last_stamp)
     described = (_describe(monitor, executor, timeout=10.0) if executor is not None
@@ -458,11 +596,32 @@ def _summary(args, monitor: Monitor, executor, joints, units, wall: float) -> in
     if not monitor.count or not np.all(np.isfinite(rms)):
         print('[demo] error: no valid tracking samples', file=sys.stderr)
         return 1
+    if args.record_tracking and not _write_tracking(args.record_tracking, monitor, joints,
+                                                    args.config):
+        return 1
     if args.max_rms is not None and float(np.max(rms)) > args.max_rms:
         print(f'[demo] error: RMS error {float(np.max(rms)):.4g} > --max-rms {args.max_rms}',
               file=sys.stderr)
         return 2
     return 0
+
+
+def _write_tracking(path: str, monitor: Monitor, joints: Sequence[str], config: str) -> bool:
+    """Write the tracked samples as a tracking record; return whether it was written."""
+    stamps = np.array([sample[0] for sample in monitor.samples])
+    origin = float(monitor.first_stamp if monitor.first_stamp is not None else stamps[0])
+    try:
+        write_tracking_record(
+            path, stamps - origin, joints, [sample[1] for sample in monitor.samples],
+            [sample[2] for sample in monitor.samples], units=monitor.record_units,
+            title=monitor.record_title, extra={'stamp_origin': origin})
+    except (OSError, TrackingRecordError) as error:
+        print(f'[demo] error: --record-tracking: cannot write {path!r}: '
+              f'{getattr(error, "strerror", None) or error}', file=sys.stderr)
+        return False
+    print(f'[demo] tracking record of {len(stamps)} samples in {path} '
+          f'(serialdyn plot {config} --what tracking --input {path})', flush=True)
+    return True
 
 
 def _fmt(value) -> str:
