@@ -136,8 +136,11 @@ def _publish_loop(pubs, msg, n, period, segments: List[str], segment: float,
             time.sleep(delay)
         now = time.time_ns()
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now, 1_000_000_000)
+        # A 0.5 Hz motion plus a slow drift: no state repeats, so neither do the efforts
+        # that match a command to its input (see Listener.node_stamps).
         phase = 2 * math.pi * 0.5 * k * period
-        msg.position = [0.3 * math.sin(phase + j) for j in range(n)]
+        drift = 1e-7 * k
+        msg.position = [0.3 * math.sin(phase + j) + drift for j in range(n)]
         msg.velocity = [0.3 * math.cos(phase + j) for j in range(n)]
         pubs[target].publish(msg)
         if window_start is not None:
@@ -146,6 +149,40 @@ def _publish_loop(pubs, msg, n, period, segments: List[str], segment: float,
 
 
 # -- measuring -----------------------------------------------------------------------------------
+class Arrivals:
+    """
+    Keep arrival times and raw messages in two flat lists.
+
+    Ints and bytes are not tracked by the garbage collector, so a long run does not make
+    its full collections (which stall this process for tens of milliseconds, long enough
+    for the node's reliable writers to drop samples) grow with the number of messages,
+    as a list of ``(time, bytes)`` tuples would.
+    """
+
+    def __init__(self) -> None:
+        """Start empty."""
+        self.times: List[int] = []
+        self.raws: List[bytes] = []
+
+    def append(self, raw: bytes) -> None:
+        """Record one message, received now."""
+        self.times.append(time.time_ns())
+        self.raws.append(raw)
+
+    def clear(self) -> None:
+        """Forget everything."""
+        self.times.clear()
+        self.raws.clear()
+
+    def __len__(self) -> int:
+        """Return the number of messages."""
+        return len(self.times)
+
+    def __iter__(self):
+        """Yield ``(arrival ns, raw bytes)``."""
+        return zip(self.times, self.raws)
+
+
 class Listener:
     """
     Record arrival times and raw CDR bytes of the node's and the relay's outputs.
@@ -168,21 +205,20 @@ class Listener:
         self.node = rclpy.create_node('latency_listener')
         qos = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE)
-        self.commands: List[tuple] = []
-        self.torque: List[tuple] = []
-        self.relay: List[tuple] = []
+        self.commands, self.torque, self.relay = Arrivals(), Arrivals(), Arrivals()
         self.term_messages = 0
+        self.ambiguous = 0
 
         def on_term(raw: bytes) -> None:
             self.term_messages += 1
 
         sub = self.node.create_subscription
         sub(Float64MultiArray, f'/{node_name}/commands',
-            lambda raw: self.commands.append((time.time_ns(), raw)), qos, raw=True)
+            self.commands.append, qos, raw=True)
         sub(JointState, f'/{node_name}/computed_torque',
-            lambda raw: self.torque.append((time.time_ns(), raw)), qos, raw=True)
+            self.torque.append, qos, raw=True)
         sub(Float64MultiArray, f'/{relay_name}/commands',
-            lambda raw: self.relay.append((time.time_ns(), raw)), qos, raw=True)
+            self.relay.append, qos, raw=True)
         if terms:
             for topic in TERM_TOPICS:
                 sub(Float64MultiArray, f'/{node_name}/{topic}', on_term, qos, raw=True)
@@ -211,11 +247,15 @@ class Listener:
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
-        stamp_of = {}
+        stamp_of: Dict[tuple, Optional[int]] = {}
         for _, raw in self.torque:
             msg = deserialize_message(raw, JointState)
             stamp = msg.header.stamp
-            stamp_of[tuple(msg.effort)] = stamp.sec * 1_000_000_000 + stamp.nanosec
+            key = tuple(msg.effort)
+            # Two inputs with the same efforts cannot be told apart: match neither.
+            stamp_of[key] = None if key in stamp_of else stamp.sec * 1_000_000_000 + \
+                stamp.nanosec
+        self.ambiguous = sum(stamp is None for stamp in stamp_of.values())
         out = []
         for arrival, raw in self.commands:
             stamp = stamp_of.get(tuple(deserialize_message(raw, Float64MultiArray).data))
@@ -352,6 +392,7 @@ def measure(duration: float, rate: float, system_file: Path, publish_terms: bool
         'node_received': len({st for _, st in node}),
         'relay_received': len({st for _, st in relay}),
         'node_commands': len(listener.commands), 'term_messages': listener.term_messages,
+        'ambiguous': listener.ambiguous,
         'node_p50': _percentile(node_lat, 50), 'node_p99': _percentile(node_lat, 99),
         'relay_p50': _percentile(relay_lat, 50), 'relay_p99': _percentile(relay_lat, 99),
         'segments': len(segments), 'segment': segment, 'names': names,
@@ -403,7 +444,8 @@ def main(argv=None) -> int:
         (f'{label}: p99', common.fmt_time(stats['node_p99']),
          f'relay {common.fmt_time(stats["relay_p99"])}',
          f'{stats["node_p99"] / stats["relay_p99"]:.2f}', 'context'),
-        (f'{label}: lost', f'{lost_node} of {stats["sent_node"]}',
+        (f'{label}: lost', f'{lost_node} of {stats["sent_node"]}'
+         + (f' ({stats["ambiguous"]} ambiguous)' if stats['ambiguous'] else ''),
          f'relay {lost_relay} of {stats["sent_relay"]}', '-',
          f'0: {common.status(lost_node == 0)}'),
     ]
