@@ -127,8 +127,9 @@ def derivation_rows(names, rounds):
         profile.append(
             f'- {label}: direct = {common.fmt_time(t_direct)} of which its Christoffel C '
             f'{common.fmt_time(t_direct_c)}; cached compose = {common.fmt_time(t_cached)} '
-            f'(the arms\' own C_L and C_S, {common.fmt_time(t_arm_c)} to derive, are computed '
-            f'once and kept on the arm models, so they are not part of it).')
+            f'(the arms\' own C_L and C_S, {common.fmt_time(t_arm_c)} to derive, the small '
+            f'arm\'s mass moments and the large arm\'s mount-frame derivatives are computed '
+            f'once per arm model and kept on it, so they are not part of it).')
     return rows, profile
 
 

@@ -460,7 +460,8 @@ def main(argv=None) -> int:
     terms = ('and publishes M, C, G, K q and the two coupling blocks for every message '
              '(the listener subscribes them)' if not args.no_terms else
              'and publishes only the efforts')
-    body = (f'{text}\n\nThe node runs with an empty model cache {terms}.  The relay '
+    body = (f'{text}\n\nThe node runs its defaults (`executor: events`, `qos_depth: 100`) '
+            f'with an empty model cache {terms}.  The relay '
             '(`bench/relay_node.py`, default executor) subscribes JointState and '
             'publishes 36 doubles.  One source feeds them in turn, '
             f'{stats["segments"]} segments of {stats["segment"]:.0f} s in the order '
@@ -469,7 +470,9 @@ def main(argv=None) -> int:
             'CDR bytes (no conversion) with rclpy\'s EventsExecutor.  A command is '
             'matched to its input through the `~/computed_torque` message published '
             'with it (same efforts, carries the input stamp).  Lost = stamps published '
-            'to the target that never came back on its `~/commands`.')
+            'to the target that never came back on its `~/commands`; "ambiguous" counts '
+            'effort vectors that two torque messages share (such as the zero command the '
+            'state timeout sends between segments), which match no input.')
     common.publish(args, 'node', 'Node latency vs a bare relay (target 5)', body, COMMAND)
     return 0
 
