@@ -282,6 +282,7 @@ def time_to_seconds(stamp) -> float:
 
 
 EXECUTORS = ('events', 'single_threaded')
+SPIN_TIMEOUT = 0.25      # s: the longest a shutdown waits for the spin loop to notice
 
 
 def spin(node: Any, kind: str = 'single_threaded') -> None:
@@ -289,23 +290,24 @@ def spin(node: Any, kind: str = 'single_threaded') -> None:
     Spin ``node`` until its context shuts down, with the executor ``kind``.
 
     ``events`` is rclpy's experimental EventsExecutor (its event queue is C++: far less
-    time per callback than the default executor's Python wait-set loop).  Its blocking
-    ``spin()`` does not return on shutdown in this rclpy, so it is driven by a
-    ``spin_once`` loop that checks the context.  ``single_threaded`` is ``rclpy.spin``.
+    time per callback than the default executor's Python wait-set loop); its blocking
+    ``spin()`` does not return on shutdown in this rclpy.  ``single_threaded`` is rclpy's
+    default executor.  Both are driven by a ``spin_once`` loop with a short timeout that
+    checks the context, so a shutdown (SIGINT/SIGTERM) ends the loop within that timeout
+    even if the executor's wake-up is missed.
     """
-    import rclpy
-
     if kind == 'events':
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor(context=node.context)
-        executor.add_node(node)
-        try:
-            while node.context.ok():
-                executor.spin_once(timeout_sec=0.25)
-        finally:
-            executor.shutdown()
     else:
-        rclpy.spin(node)
+        from rclpy.executors import SingleThreadedExecutor
+        executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while node.context.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+    finally:
+        executor.shutdown()
 
 
 def run_node(factory: Callable[[], Any], name: str,
