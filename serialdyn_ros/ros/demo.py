@@ -51,7 +51,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Dict, List, Optional, Sequence
+from typing import Callable, Dict, List, Optional, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -487,37 +487,40 @@ def _describe(monitor: Monitor, executor, timeout: float = 5.0) -> Optional[dict
     return json.loads(result.message)
 
 
-def _wait_commanding(monitor: Monitor, executor, processes, log_dir) -> int:
-    """Wait until the simulator publishes and the dynamics node commands it."""
+def _wait_for(condition: Callable[[], bool], what: str, executor, processes, log_dir,
+              period: float) -> int:
+    """Spin until ``condition()`` holds (0), a process fails or ``what`` times out (1)."""
     deadline = time.monotonic() + STARTUP_TIMEOUT
     while True:
-        executor.spin_once(timeout_sec=0.2)
+        executor.spin_once(timeout_sec=period)
         failure = _failed(processes, log_dir)
         if failure:
             print(f'[demo] error: {failure}', file=sys.stderr)
             return 1
+        if condition():
+            return 0
         if time.monotonic() > deadline:
-            print('[demo] error: the dynamics node did not start commanding within '
-                  f'{STARTUP_TIMEOUT:.0f} s; logs in {log_dir}', file=sys.stderr)
+            print(f'[demo] error: {what} within {STARTUP_TIMEOUT:.0f} s; logs in {log_dir}',
+                  file=sys.stderr)
             return 1
-        if monitor.states:
-            described = _describe(monitor, executor)
-            if described and described['statistics'].get('commanding'):
-                return 0
+
+
+def _wait_commanding(monitor: Monitor, executor, processes, log_dir) -> int:
+    """Wait until the simulator publishes and the dynamics node commands it."""
+    def commanding() -> bool:
+        if not monitor.states:
+            return False
+        described = _describe(monitor, executor)
+        return bool(described and described['statistics'].get('commanding'))
+
+    return _wait_for(commanding, 'the dynamics node did not start commanding', executor,
+                     processes, log_dir, 0.2)
 
 
 def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir) -> int:
-    deadline = time.monotonic() + STARTUP_TIMEOUT
-    while not (monitor.reference_seen and monitor.count > 0):
-        executor.spin_once(timeout_sec=0.1)
-        failure = _failed(processes, log_dir)
-        if failure:
-            print(f'[demo] error: {failure}', file=sys.stderr)
-            return 1
-        if time.monotonic() > deadline:
-            print('[demo] error: the loop did not start within '
-                  f'{STARTUP_TIMEOUT:.0f} s; logs in {log_dir}', file=sys.stderr)
-            return 1
+    if _wait_for(lambda: monitor.reference_seen and monitor.count > 0,
+                 'the loop did not start', executor, processes, log_dir, 0.1):
+        return 1
     monitor.sum_sq[:] = 0.0
     monitor.count = 0
     monitor.first_stamp = None
