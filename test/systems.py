@@ -220,6 +220,23 @@ small_arm:
 """
 
 
+def prismatic_flexible() -> Dict[str, Any]:
+    """
+    Return the 5.2 arms with prismatic large-arm joints (x, then y), one tip rotation.
+
+    Only the second beam rotates its tip frame, so the mount rotation is ``1 + [theta]x``
+    of that beam's slope, linear in its modal coordinate and in nothing else:
+    ``dR_m/dq`` is non-zero while every second derivative of the mount (rotation and
+    origin) along that coordinate vanishes.
+    """
+    doc = _macro_micro(True)
+    for joint, axis in zip(doc['large_arm']['joints'], ([1, 0, 0], [0, 1, 0])):
+        joint['type'] = 'prismatic'
+        joint['axis'] = axis
+    doc['large_arm']['joints'][0]['link']['flexible']['tip_rotation'] = False
+    return doc
+
+
 def rigid_large() -> Dict[str, Any]:
     """Return a rigid spatial large arm carrying a small arm mounted with a rotated origin."""
     return yaml.safe_load(RIGID_LARGE)
@@ -246,6 +263,7 @@ VARIANTS: Mapping[str, Callable[[], Dict[str, Any]]] = {
     'bending_z': bending_z,
     'rotated_mount': rotated_mount,
     'prismatic_small': prismatic_small,
+    'prismatic_flexible': prismatic_flexible,
     'rigid_large': rigid_large,
     'flexible_small': flexible_small,
 }

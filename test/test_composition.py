@@ -206,6 +206,28 @@ def test_constant_terms_symbolic(name):
 # -- numeric equality ----------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize('name', VARIANTS)
+def test_variants_symbolic_coriolis_numeric(name):
+    """
+    Check the composed symbolic C (coupling Christoffel terms by structure) against direct.
+
+    The direct route applies the Christoffel operator to the whole chain's M; the composed
+    one assembles the coupling block's derivatives from the mount's and the moments'
+    derivatives, skipping the factors that vanish identically.  Both are evaluated with every
+    symbol (coordinates, velocities, parameters) replaced by seeded random numbers.  (The
+    numeric backends contract dM/dq themselves, so this is the check of ``coriolis()``,
+    which ``serialdyn derive`` and ``~/export`` print.)
+    """
+    C_comp, C_dir = systems.composed(name).coriolis(), systems.direct(name).coriolis()
+    names = sorted({str(x) for e in list(C_comp) + list(C_dir) for x in e.free_symbols})
+    rng = np.random.default_rng(sum(map(ord, name)))
+    for _ in range(3):
+        values = {se.Symbol(x): se.RealDouble(float(rng.uniform(-1.0, 1.0))) for x in names}
+        a = np.array([[float(e) for e in row] for row in C_comp.subs(values).tolist()])
+        b = np.array([[float(e) for e in row] for row in C_dir.subs(values).tolist()])
+        assert_same(a, b, f'{name}: symbolic C')
+
+
 def assert_same(actual, desired, label, rtol=1e-10):
     """Assert equality relative to the largest entry of ``desired``."""
     scale = max(float(np.max(np.abs(desired))), 1e-12)

@@ -224,7 +224,7 @@ def _coupling_derivatives(large: ArmModel, small: ArmModel, mom: MassMoments,
     out = []
     for a in range(nL):                                     # derivatives along q_L
         D = _zeros(N, N)
-        if not (any(noo[a]) or any(nRR[a])):
+        if not (nR[a] or any(noo[a]) or any(nRR[a])):
             out.append(D)                                   # E does not depend on q_La
             continue
         u_ka = [R_kk[k][a] * mom.first if nRR[k][a] else None for k in range(nL)]
