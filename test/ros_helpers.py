@@ -267,3 +267,16 @@ def wait_until(condition: Callable[[], bool], timeout: float, what: str,
         if time.monotonic() > deadline:
             raise AssertionError(f'timed out after {timeout} s waiting for {what}')
         time.sleep(every)
+
+
+def wait_for_service(ros: 'RosClient', process: 'Process', service: str,
+                     timeout: float = 60.0) -> None:
+    """Wait until ``service`` (a Trigger) is ready while ``process`` lives; assert it lives."""
+    from std_srvs.srv import Trigger
+    client = ros.node.create_client(Trigger, service)
+    try:
+        wait_until(lambda: client.service_is_ready() or not process.alive(), timeout,
+                   f'{service} (log {process.log})')
+    finally:
+        ros.node.destroy_client(client)
+    assert process.alive(), process.output()

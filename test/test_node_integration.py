@@ -92,13 +92,7 @@ def _start(installed_prefix, work, params_file, node_name=None, extra=()):
 
 
 def _wait_ready(ros, process, service=NODE + '/describe'):
-    client = ros.node.create_client(Trigger, service)
-    try:
-        ros_helpers.wait_until(lambda: client.service_is_ready() or not process.alive(),
-                               60.0, f'{service} (log {process.log})')
-    finally:
-        ros.node.destroy_client(client)
-    assert process.alive(), process.output()
+    ros_helpers.wait_for_service(ros, process, service)
 
 
 @pytest.fixture(scope='module')

@@ -139,13 +139,7 @@ def _start(installed_prefix, work: Path, name: str, params: Dict[str, Any]) -> P
 
 
 def _wait_service(ros: RosClient, process: Process, name: str) -> None:
-    client = ros.node.create_client(Trigger, f'/{name}/describe')
-    try:
-        ros_helpers.wait_until(lambda: client.service_is_ready() or not process.alive(),
-                               60.0, f'/{name}/describe (log {process.log})')
-    finally:
-        ros.node.destroy_client(client)
-    assert process.alive(), process.output()
+    ros_helpers.wait_for_service(ros, process, f'/{name}/describe')
 
 
 def _describe(ros: RosClient, name: str) -> Optional[Dict[str, Any]]:
