@@ -201,6 +201,8 @@ class Listener:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
+        from serialdyn_ros.ros.common import make_executor
+
         rclpy.init()
         self.node = rclpy.create_node('latency_listener')
         qos = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
@@ -222,7 +224,7 @@ class Listener:
         if terms:
             for topic in TERM_TOPICS:
                 sub(Float64MultiArray, f'/{node_name}/{topic}', on_term, qos, raw=True)
-        self.executor = common.make_executor()
+        self.executor = make_executor()
         self.executor.add_node(self.node)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)

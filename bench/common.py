@@ -149,16 +149,6 @@ def write_section(name: str, text: str, output: Optional[Path] = None) -> Path:
     return path
 
 
-def make_executor(context=None):
-    """Return rclpy's EventsExecutor when it exists (far less overhead), else the default."""
-    try:
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    except ImportError:  # pragma: no cover - older rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        return SingleThreadedExecutor(context=context)
-
-
 def add_common_arguments(parser) -> None:
     """Add ``--quick`` and ``--output`` to a benchmark's parser."""
     parser.add_argument('--quick', action='store_true',

@@ -116,6 +116,7 @@ def soak(executable: str, env: Dict[str, str], work: Path, duration: float = 30.
 
     from serialdyn_ros.core.description import load_system
     from serialdyn_ros.core.pipeline import build_model
+    from serialdyn_ros.ros.common import make_executor
 
     work.mkdir(parents=True, exist_ok=True)
     system_file = system_file or str(common.CONFIG / 'mobile_manipulator.yaml')
@@ -132,7 +133,7 @@ def soak(executable: str, env: Dict[str, str], work: Path, duration: float = 30.
     context = rclpy.Context()
     rclpy.init(context=context)
     client = rclpy.create_node('soak_client', context=context)
-    executor = common.make_executor(context=context)
+    executor = make_executor('events', context)
     executor.add_node(client)
     spinning = threading.Event()
     spinning.set()

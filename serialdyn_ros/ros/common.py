@@ -285,6 +285,29 @@ EXECUTORS = ('events', 'single_threaded')
 SPIN_TIMEOUT = 0.25      # s: the longest a shutdown waits for the spin loop to notice
 
 
+def events_executor_available() -> bool:
+    """Return whether this rclpy has the (experimental) EventsExecutor."""
+    try:
+        from rclpy.experimental import EventsExecutor  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def make_executor(kind: str = 'events', context: Any = None) -> Any:
+    """
+    Return a new executor: ``events`` (rclpy's EventsExecutor) or ``single_threaded``.
+
+    ``events`` falls back to the single-threaded executor when this rclpy has no
+    EventsExecutor.
+    """
+    if kind == 'events' and events_executor_available():
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor(context=context)
+
+
 def spin(node: Any, kind: str = 'single_threaded') -> None:
     """
     Spin ``node`` until its context shuts down, with the executor ``kind``.
@@ -296,12 +319,7 @@ def spin(node: Any, kind: str = 'single_threaded') -> None:
     checks the context, so a shutdown (SIGINT/SIGTERM) ends the loop within that timeout
     even if the executor's wake-up is missed.
     """
-    if kind == 'events':
-        from rclpy.experimental import EventsExecutor
-        executor = EventsExecutor(context=node.context)
-    else:
-        from rclpy.executors import SingleThreadedExecutor
-        executor = SingleThreadedExecutor(context=node.context)
+    executor = make_executor(kind, node.context)
     executor.add_node(node)
     try:
         while node.context.ok():

@@ -96,8 +96,8 @@ from serialdyn_ros.core.simulate import taylor_prediction
 from serialdyn_ros.core.urdf import is_urdf_text
 from serialdyn_ros.ros.common import (
     ArrayMessage, CHAIN_END_PARAMETERS, default_cache_dir, default_system_file,
-    document_hash, EXECUTORS, load_description, run_node, SerializedTemplate,
-    time_to_seconds, TimingStats)
+    document_hash, events_executor_available, EXECUTORS, load_description, run_node,
+    SerializedTemplate, time_to_seconds, TimingStats)
 from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
 
 NODE_NAME = 'dynamics_node'
@@ -365,11 +365,17 @@ class DynamicsNode(Node):
 
     def _check_system_file(self) -> None:
         """Refuse to wait for the small arm when the rest of the description is bad."""
+        self._load_description('', [name for name in CHAIN_END_PARAMETERS
+                                    if name.startswith('large_arm')])
+
+    def _load_description(self, small_arm: str, chain_ends: Sequence[str]
+                          ) -> Tuple[Dict[Any, Any], System]:
+        """Load system_file with large_arm, ``small_arm`` and the ``chain_ends`` parameters."""
         system_file = self.get_parameter('system_file').value
-        ends = {name: self.get_parameter(name).value for name in CHAIN_END_PARAMETERS
-                if name.startswith('large_arm')}
+        ends = {name: self.get_parameter(name).value for name in chain_ends}
         try:
-            load_description(system_file, self.get_parameter('large_arm').value, '', ends)
+            return load_description(system_file, self.get_parameter('large_arm').value,
+                                    small_arm, ends)
         except DescriptionError as error:
             raise StartupError(f'cannot load the system description '
                                f'({system_file or "default"}): {error}') from None
@@ -455,7 +461,8 @@ class DynamicsNode(Node):
             dynamic=True))
         self.declare_parameter('executor', 'events', desc(
             "Executor of the node's callbacks: events (rclpy's EventsExecutor: the least "
-            'time per message) or single_threaded (rclpy.spin). Read-only.', True,
+            "time per message) or single_threaded (rclpy's default executor). Read-only.",
+            True,
             additional_constraints='one of: ' + ', '.join(EXECUTORS)))
         self.declare_parameter('diagnostics_period', 1.0, desc(
             'Seconds between /diagnostics messages. Read-only.', True,
@@ -485,13 +492,10 @@ class DynamicsNode(Node):
         if kind not in EXECUTORS:
             raise StartupError(f'parameter executor: {kind!r} is not one of '
                                f'{", ".join(EXECUTORS)}')
-        if kind == 'events':
-            try:
-                from rclpy.experimental import EventsExecutor  # noqa: F401
-            except ImportError:
-                self.get_logger().warning('this rclpy has no EventsExecutor: using '
-                                          'single_threaded')
-                return 'single_threaded'
+        if kind == 'events' and not events_executor_available():
+            self.get_logger().warning('this rclpy has no EventsExecutor: using '
+                                      'single_threaded')
+            return 'single_threaded'
         return kind
 
     @staticmethod
@@ -717,18 +721,11 @@ class DynamicsNode(Node):
         ``small_arm_from_topic`` it defaults to the installed description.
         """
         start = time.monotonic()
-        system_file = self.get_parameter('system_file').value
-        large_arm = self.get_parameter('large_arm').value
         if small_arm is None:
             small_arm = ((self._description or '') if self._topic
                          else self.get_parameter('small_arm').value)
-        ends = {name: self.get_parameter(name).value for name in CHAIN_END_PARAMETERS}
         cache_dir = self.get_parameter('cache_dir').value
-        try:
-            doc, system = load_description(system_file, large_arm, small_arm, ends)
-        except DescriptionError as error:
-            raise StartupError(f'cannot load the system description '
-                               f'({system_file or "default"}): {error}') from None
+        doc, system = self._load_description(small_arm, CHAIN_END_PARAMETERS)
         model = build_model(system, cache_dir=cache_dir or None)
         return Runtime(doc, system, model, self._command_joints,
                        time.monotonic() - start, cache_dir)
