@@ -2,14 +2,16 @@
 Shared pytest set-up for the serialdyn_ros tests.
 
 At import time, before any test module can import rclpy, the ROS environment is isolated:
-discovery stays on this host, every test session gets its own ``ROS_DOMAIN_ID`` (derived
-from the pid, in 1..100), ROS logs go to a fresh temporary directory and log output is not
+discovery stays on this host, every test session gets its own ``ROS_DOMAIN_ID`` (in
+1..100, claimed with an exclusive lock on ``/tmp/serialdyn-ros-domain-<id>.lock`` held for the
+session, so that concurrent sessions on one machine never share a domain), ROS logs go to a fresh temporary directory and log output is not
 buffered (the log directory is removed at exit unless ``SERIALDYN_KEEP_ROS_LOG`` is set).
 ``ROS_LOCALHOST_ONLY`` (deprecated since Jazzy) is removed so that it cannot
 clash with ``ROS_AUTOMATIC_DISCOVERY_RANGE``.
 """
 
 import atexit
+import fcntl
 import os
 from pathlib import Path
 import shutil
@@ -18,7 +20,29 @@ import tempfile
 import pytest
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
+
+
+def _claim_domain_id() -> int:
+    """Return a ROS domain id no other live test session holds (lock kept until exit)."""
+    first = os.getpid() % 100
+    for offset in range(100):
+        domain = 1 + (first + offset) % 100
+        handle = open(os.path.join(tempfile.gettempdir(),
+                                   f'serialdyn-ros-domain-{domain}.lock'), 'a')
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _DOMAIN_LOCKS.append(handle)
+        return domain
+    raise RuntimeError('all ROS domain ids 1..100 are held by other test sessions')
+
+
+_DOMAIN_LOCKS = []
+if 'SERIALDYN_TEST_DOMAIN_CLAIMED' not in os.environ:
+    os.environ['ROS_DOMAIN_ID'] = str(_claim_domain_id())
+    os.environ['SERIALDYN_TEST_DOMAIN_CLAIMED'] = '1'
 os.environ['ROS_LOG_DIR'] = tempfile.mkdtemp(prefix='serialdyn-ros-log-')
 if not os.environ.get('SERIALDYN_KEEP_ROS_LOG'):
     atexit.register(shutil.rmtree, os.environ['ROS_LOG_DIR'], ignore_errors=True)
