@@ -326,7 +326,7 @@ def system_info(system) -> Dict[str, object]:
     from .core.printing import describe_constant
     coordinates = []
     for arm_key, arm in (('large_arm', system.large_arm), ('small_arm', system.small_arm)):
-        for joint in arm.joints:
+        for joint in arm.moving_joints:
             coordinates.append({'name': joint.name, 'arm': arm.name, 'kind':
                                 f'{joint.type} joint', 'link': joint.link.name})
         for joint in arm.joints:

@@ -109,7 +109,7 @@ CATALOGUE = [
     ('parameter_is_velocity', ('parameters', 'j2_dot'), 1.0, 'large_arm.joints[1].name',
      'clashes with the velocity'),
     ('unknown_joint_type', L1 + ('type',), 'spherical', 'large_arm.joints[1].type',
-     "must be 'revolute' or 'prismatic'"),
+     "must be 'revolute', 'prismatic' or 'fixed'"),
     ('joint_type_missing', L1 + ('type',), DELETE, 'large_arm.joints[1].type',
      'is required'),
     ('zero_axis', L1 + ('axis',), [0, 0, 0], 'large_arm.joints[1].axis',
@@ -132,8 +132,6 @@ CATALOGUE = [
      'positive semi-definite'),
     ('negative_moment', S2_INERTIA + ('ixx',), -0.01, 'small_arm.joints[2].link.inertia',
      'positive semi-definite'),
-    ('triangle_violation', S2_INERTIA + ('ixx',), 0.1, 'small_arm.joints[2].link.inertia',
-     'triangle inequality'),
     ('massless_with_inertia', S2 + ('link', 'mass'), 0, 'small_arm.joints[2].link.inertia',
      'massless link must have zero inertia'),
     ('inertia_unknown_name', S2_INERTIA + ('ixx',), 'foo',
@@ -253,6 +251,55 @@ CATALOGUE = [
      'large_arm.joints[0].link.name', 'must be an identifier'),
     ('parameter_huge_int', ('parameters', 'm1'), 10 ** 400, 'parameters.m1',
      'must be a finite number'),
+    # Additions (second wave): fixed joints, armature, friction, damping, stiffening.
+    ('fixed_with_axis', L1 + ('type',), 'fixed', 'large_arm.joints[1].axis',
+     'a fixed joint has no coordinate, so no axis'),
+    ('fixed_with_armature', S0, {'name': 'w', 'type': 'fixed', 'armature': 0.1},
+     'small_arm.joints[0].armature', 'a fixed joint has no coordinate'),
+    ('fixed_with_friction', S0, {'name': 'w', 'type': 'fixed', 'friction': {'viscous': 1}},
+     'small_arm.joints[0].friction', 'a fixed joint has no coordinate'),
+    ('fixed_name_clash', S0, {'name': 'j1', 'type': 'fixed'}, 'small_arm.joints[0].name',
+     "duplicate joint name 'j1' (also used at large_arm.joints[0].name)"),
+    ('fixed_name_empty', S0, {'name': '', 'type': 'fixed'}, 'small_arm.joints[0].name',
+     'must be a non-empty string'),
+    ('only_fixed_joints', ('small_arm', 'joints'), [{'name': 'w', 'type': 'fixed'}],
+     'small_arm.joints', 'at least one joint that is not fixed'),
+    ('negative_armature', S1 + ('armature',), '-a', 'small_arm.joints[1].armature',
+     'must be >= 0'),
+    ('armature_unknown_name', S1 + ('armature',), 'J9', 'small_arm.joints[1].armature',
+     "unknown parameter 'J9'"),
+    ('friction_not_mapping', S1 + ('friction',), 0.3, 'small_arm.joints[1].friction',
+     'must be a mapping {viscous: b}'),
+    ('friction_unknown_key', S1 + ('friction',), {'coulomb': 0.3},
+     'small_arm.joints[1].friction', "unknown key 'coulomb' (allowed: viscous)"),
+    ('friction_negative', S1 + ('friction',), {'viscous': -0.3},
+     'small_arm.joints[1].friction.viscous', 'must be >= 0'),
+    ('friction_unsupported', S1 + ('friction',), {'viscous': 0.3},
+     'small_arm.joints[1].friction.viscous', 'joint friction is not supported yet'),
+    ('damping_wrong_count', FLEX + ('damping_ratio',), [0.01],
+     'large_arm.joints[0].link.flexible.damping_ratio', 'a list of 2 scalar(s), one per mode'),
+    ('damping_negative', FLEX + ('damping_ratio',), [0.01, '-a'],
+     'large_arm.joints[0].link.flexible.damping_ratio[1]', 'must be >= 0'),
+    ('damping_negative_scalar', FLEX + ('damping_ratio',), -0.01,
+     'large_arm.joints[0].link.flexible.damping_ratio', 'must be >= 0'),
+    ('damping_unsupported', FLEX + ('damping_ratio',), 0.02,
+     'large_arm.joints[0].link.flexible.damping_ratio', 'damping is not supported yet'),
+    ('stiffening_not_bool', FLEX + ('geometric_stiffening',), 'yes',
+     'large_arm.joints[0].link.flexible.geometric_stiffening', 'must be true or false'),
+    ('stiffening_unsupported', FLEX + ('geometric_stiffening',), True,
+     'large_arm.joints[0].link.flexible.geometric_stiffening', 'is not supported yet'),
+    ('clamped_mass_unknown_key', FLEX + ('shape',), {'clamped_mass': {'mass': 1}},
+     'large_arm.joints[0].link.flexible.shape.clamped_mass', "unknown key 'mass'"),
+    ('clamped_mass_negative', FLEX + ('shape',), {'clamped_mass': {'tip_inertia': '-a'}},
+     'large_arm.joints[0].link.flexible.shape.clamped_mass.tip_inertia', 'must be >= 0'),
+    ('clamped_mass_not_mapping', FLEX + ('shape',), {'clamped_mass': 2.0},
+     'large_arm.joints[0].link.flexible.shape.clamped_mass', 'must be a mapping'),
+    ('two_mode_families', FLEX + ('shape',), {'clamped_mass': {}, 'polynomial': [[1], [1]]},
+     'large_arm.joints[0].link.flexible.shape', 'give one mode family'),
+    ('clamped_mass_unsupported', FLEX + ('shape',), {'clamped_mass': {'tip_mass': 'a'}},
+     'large_arm.joints[0].link.flexible.shape.clamped_mass', 'is not supported yet'),
+    ('strict_inertia_not_bool', ('strict_inertia',), 1, 'strict_inertia',
+     'must be true or false'),
 ]
 
 
@@ -536,3 +583,142 @@ def test_mutated_yaml_round_trip(mutations):
         load_system(text)
     except DescriptionError:
         pass
+
+
+# -- Additions (second wave) ---------------------------------------------------------------
+
+
+def test_new_fields_default_to_the_old_meaning():
+    """A description without the new fields gets zeros, False and no fixed joints."""
+    system = system_from_document(base_doc())
+    assert system.strict_inertia is False and system.warnings == ()
+    for arm in (system.large_arm, system.small_arm):
+        assert arm.moving_joints == arm.joints
+        for joint in arm.joints:
+            assert not joint.is_fixed
+            assert joint.armature == 0 and joint.viscous_friction == 0
+    beam = system.large_arm.joints[0].link
+    assert beam.damping_ratio == (0, 0) and beam.geometric_stiffening is False
+
+
+def test_new_fields_are_parsed():
+    """Armature, friction (zero), damping (zero), fixed joints and clamped_mass parse."""
+    doc = base_doc()
+    doc['parameters']['J4'] = 0.25
+    doc['small_arm']['joints'][1]['armature'] = '2*J4'
+    doc['small_arm']['joints'][1]['friction'] = {'viscous': 0}
+    doc['large_arm']['joints'][0]['link']['flexible']['damping_ratio'] = [0, '0*a']
+    doc['small_arm']['joints'].insert(0, {
+        'name': 'tool-weld', 'type': 'fixed', 'origin': {'xyz': [0, 0, 'a']},
+        'link': {'name': 'adapter', 'mass': 0.5, 'inertia': {'ixx': 1e-3, 'iyy': 1e-3,
+                                                           'izz': 1e-3}}})
+    system = system_from_document(doc)
+    small = system.small_arm
+    weld = small.joints[0]
+    assert weld.is_fixed and weld.axis is None and weld.type == 'fixed'
+    assert weld.origin.xyz[2] == symbol('a') and float(weld.link.mass) == 0.5
+    assert small.joint_names == ('j3', 'j4', 'j5')
+    assert [j.name for j in small.moving_joints] == ['j3', 'j4', 'j5']
+    assert small.joints[2].armature == 2 * symbol('J4')
+    assert system.coordinate_names == ('j1', 'j2', 'beam_mode1', 'beam_mode2',
+                                       'j3', 'j4', 'j5')
+    beam = system.large_arm.joints[0].link
+    assert len(beam.damping_ratio) == 2
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        weld.armature = 1
+
+
+def test_fixed_joint_cannot_carry_a_flexible_link():
+    doc = base_doc()
+    del doc['large_arm']['joints'][0]['axis']
+    doc['large_arm']['joints'][0]['type'] = 'fixed'
+    error = _load_error(doc)
+    assert error.path == 'large_arm.joints[0].link.flexible'
+    assert 'a fixed joint carries a rigid link' in error.reason
+
+
+def test_damping_ratio_scalar_applies_to_every_mode():
+    from serialdyn_ros.core.description import ClampedMass
+    doc = base_doc()
+    flexible = doc['large_arm']['joints'][0]['link']['flexible']
+    flexible['damping_ratio'] = '0*a'
+    flexible['shape'] = {'clamped_mass': None}
+    # clamped_mass is refused until its physics lands; parse the link alone.
+    with pytest.raises(DescriptionError, match='not supported yet'):
+        system_from_document(doc)
+    arm = arm_from_document(doc['large_arm'], doc['parameters'], 'large_arm')
+    beam = arm.joints[0].link
+    assert beam.damping_ratio == (0, 0)
+    assert beam.shape == ClampedMass(tip_mass=None, tip_inertia=None)
+    flexible['shape'] = {'clamped_mass': {'tip_mass': 'm1', 'tip_inertia': 0.5}}
+    beam = arm_from_document(doc['large_arm'], doc['parameters'], 'large_arm').joints[0].link
+    assert beam.shape == ClampedMass(tip_mass=symbol('m1'), tip_inertia=se.RealDouble(0.5))
+
+
+def _planar_doc() -> dict:
+    """Return the base document with the spec's planar chassis inertia on link5."""
+    doc = base_doc()
+    doc['small_arm']['joints'][2]['link']['inertia'] = {'ixx': 0, 'iyy': 0, 'izz': 'ix'}
+    return doc
+
+
+def test_planar_inertia_is_accepted_with_one_warning():
+    """A PSD inertia that breaks the triangle inequality loads, with one warning."""
+    system = system_from_document(_planar_doc())
+    assert len(system.warnings) == 1
+    assert system.warnings[0].startswith('small_arm.joints[2].link.inertia: ')
+    assert 'triangle inequality' in system.warnings[0]
+
+
+def test_strict_inertia_refuses_a_planar_inertia():
+    doc = _planar_doc()
+    doc['strict_inertia'] = True
+    error = _load_error(doc)
+    assert error.path == 'small_arm.joints[2].link.inertia'
+    assert 'triangle inequality' in error.reason and 'strict_inertia' in error.reason
+    doc = base_doc()
+    doc['strict_inertia'] = True
+    assert system_from_document(doc).strict_inertia is True
+
+
+def test_planar_inertia_not_psd_stays_refused():
+    doc = _planar_doc()
+    doc['small_arm']['joints'][2]['link']['inertia']['ixx'] = -0.001
+    error = _load_error(doc)
+    assert error.path == 'small_arm.joints[2].link.inertia'
+    assert 'positive semi-definite' in error.reason
+
+
+def test_fingerprint_changes_with_every_new_field():
+    """The cache key (description fingerprint) sees each new field, not the warnings."""
+    from serialdyn_ros.core.cache import description_fingerprint
+    doc = base_doc()
+    doc['parameters']['J4'] = 0.25
+    base = description_fingerprint(system_from_document(doc))
+    variants = {
+        'armature': mutate(doc, S1 + ('armature',), 'J4'),
+        'strict_inertia': mutate(doc, ('strict_inertia',), True),
+        'fixed joint': mutate(doc, ('small_arm', 'joints'),
+                              [{'name': 'w', 'type': 'fixed', 'origin': {'xyz': [0, 0, 1]}}]
+                              + doc['small_arm']['joints']),
+    }
+    prints = {name: description_fingerprint(system_from_document(v))
+              for name, v in variants.items()}
+    assert base not in prints.values() and len(set(prints.values())) == len(prints)
+    # Fields refused until their physics lands still reach the fingerprint.
+    large = arm_from_document(doc['large_arm'], doc['parameters'], 'large_arm')
+    system = system_from_document(doc)
+    beam = large.joints[0].link
+    changed = [dataclasses.replace(beam, damping_ratio=(symbol('a'), 0)),
+               dataclasses.replace(beam, geometric_stiffening=True)]
+    joint = dataclasses.replace(large.joints[1], viscous_friction=symbol('a'))
+    systems = [dataclasses.replace(system, large_arm=dataclasses.replace(
+        large, joints=(dataclasses.replace(large.joints[0], link=link), large.joints[1])))
+        for link in changed]
+    systems.append(dataclasses.replace(system, large_arm=dataclasses.replace(
+        large, joints=(large.joints[0], joint))))
+    seen = {description_fingerprint(s) for s in systems}
+    assert len(seen) == 3 and base not in seen
+    planar = system_from_document(_planar_doc())
+    assert description_fingerprint(planar) == description_fingerprint(
+        dataclasses.replace(planar, warnings=()))

@@ -197,13 +197,24 @@ def derive_chain(name: str, joints: Sequence[Joint], coordinates: Sequence[str],
     bodies: List[Body] = []
     constants: Dict[se.Symbol, se.Basic] = {}
     K = se.zeros(n, n)
-    B = se.zeros(n, len(joints))
-    for col, joint in enumerate(joints):
-        if col in pre:
-            frame = frame * pre[col]
+    moving = [joint for joint in joints if not joint.is_fixed]
+    B = se.zeros(n, len(moving))
+    armature = se.zeros(n, n)
+    col = -1
+    for position, joint in enumerate(joints):
+        if position in pre:
+            frame = frame * pre[position]
         frame = frame * origin_transform(joint.origin)
+        if joint.is_fixed:
+            # Welded: the link rides on the previous link's frame through the origin.
+            body = rigid_body(joint.link, frame)
+            if body is not None:
+                bodies.append(body)
+            continue
+        col += 1
         frame = frame * joint_motion(joint.type, joint.axis, sym[joint.name])
         B[index[joint.name], col] = 1
+        armature[index[joint.name], index[joint.name]] = joint.armature
         link = joint.link
         if isinstance(link, FlexibleLink):
             consts = beam_constants(link)
@@ -225,9 +236,9 @@ def derive_chain(name: str, joints: Sequence[Joint], coordinates: Sequence[str],
     mount = frame * tip if tip is not None else frame
     q = tuple(sym[c] for c in coordinates)
     qd = tuple(velocity_symbol(c) for c in coordinates)
-    M = mass_matrix(bodies, q)
+    M = mass_matrix(bodies, q) + armature
     return ArmModel(name=name, coordinates=tuple(coordinates),
-                    joint_coordinates=tuple(j.name for j in joints), q=q, qd=qd,
+                    joint_coordinates=tuple(j.name for j in moving), q=q, qd=qd,
                     bodies=tuple(bodies), mount=mount, M=M, K=K, B=B, constants=constants,
                     rotating_tip=any(isinstance(j.link, FlexibleLink) and j.link.tip_rotation
                                      for j in joints))

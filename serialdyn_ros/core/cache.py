@@ -81,7 +81,7 @@ def _canonical(value: Any) -> Any:
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         out = {'__type__': type(value).__name__}
         for f in dataclasses.fields(value):
-            if f.name == 'source':
+            if f.name in ('source', 'warnings'):    # where it came from, what was noted
                 continue
             out[f.name] = _canonical(getattr(value, f.name))
         return out

@@ -114,7 +114,20 @@ class Polynomial:
     coefficients: Tuple[Tuple[Expr, ...], ...]
 
 
-ModeShape = Union[ClampedFree, Polynomial]
+@dataclass(frozen=True)
+class ClampedMass:
+    """
+    Select the eigenfunctions of a cantilever carrying a rigid body at its tip.
+
+    ``tip_mass`` and ``tip_inertia`` (about the tip, in the bending plane) are expressions;
+    None means "the small arm's total mass / its inertia about the tip at home".
+    """
+
+    tip_mass: Optional[Expr] = None
+    tip_inertia: Optional[Expr] = None
+
+
+ModeShape = Union[ClampedFree, Polynomial, ClampedMass]
 
 
 @dataclass(frozen=True)
@@ -130,6 +143,8 @@ class FlexibleLink:
     shape: ModeShape = field(default_factory=ClampedFree)
     tip_rotation: bool = True
     mode_names: Tuple[str, ...] = ()
+    damping_ratio: Tuple[Expr, ...] = ()    # one per mode; the loader fills in zeros
+    geometric_stiffening: bool = False
 
     @property
     def is_flexible(self) -> bool:
@@ -147,13 +162,25 @@ Link = Union[RigidLink, FlexibleLink]
 
 @dataclass(frozen=True)
 class Joint:
-    """Describe one joint and the link it moves."""
+    """
+    Describe one joint and the link it moves.
+
+    A ``fixed`` joint welds its link to the previous one through ``origin``: it has no
+    coordinate, ``axis`` is None and ``armature``/``viscous_friction`` are zero.
+    """
 
     name: str
     type: str
-    axis: Vector3
+    axis: Optional[Vector3]
     origin: Transform
     link: Link
+    armature: Expr = ZERO
+    viscous_friction: Expr = ZERO
+
+    @property
+    def is_fixed(self) -> bool:
+        """Return True for a fixed joint (no coordinate)."""
+        return self.type == 'fixed'
 
 
 @dataclass(frozen=True)
@@ -165,9 +192,14 @@ class Arm:
     tip: Transform = field(default_factory=Transform)
 
     @property
+    def moving_joints(self) -> Tuple[Joint, ...]:
+        """Return the joints that have a coordinate (all but the fixed ones), in order."""
+        return tuple(j for j in self.joints if not j.is_fixed)
+
+    @property
     def joint_names(self) -> Tuple[str, ...]:
-        """Return the joint coordinate names in order."""
-        return tuple(j.name for j in self.joints)
+        """Return the joint coordinate names in order (fixed joints have none)."""
+        return tuple(j.name for j in self.moving_joints)
 
     @property
     def modal_names(self) -> Tuple[str, ...]:
@@ -190,6 +222,8 @@ class System:
     large_arm: Arm
     small_arm: Arm
     source: Optional[str] = None
+    strict_inertia: bool = False
+    warnings: Tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
         """Freeze the parameter mapping."""
@@ -213,22 +247,25 @@ MAX_POLYNOMIAL_TERMS = 16
 AXIS_TOLERANCE = 1e-6
 PSD_TOLERANCE = 1e-12
 TRIANGLE_TOLERANCE = 1e-9
-JOINT_TYPES = ('revolute', 'prismatic')
+JOINT_TYPES = ('revolute', 'prismatic', 'fixed')
 BENDING_DIRECTIONS = ('y', 'z')
 RESERVED_NAMES = frozenset({'pi', 'sqrt', 'sin', 'cos'})
 VELOCITY_SUFFIXES = ('_dot', '_ddot')
 
 _IDENTIFIER = re.compile(r'[A-Za-z_][A-Za-z0-9_]*')
-_SYSTEM_KEYS = ('name', 'gravity', 'parameters', 'large_arm', 'small_arm')
+_SYSTEM_KEYS = ('name', 'gravity', 'parameters', 'large_arm', 'small_arm', 'strict_inertia')
 _ARM_KEYS = ('name', 'joints', 'tip')
-_JOINT_KEYS = ('name', 'type', 'axis', 'origin', 'link')
+_JOINT_KEYS = ('name', 'type', 'axis', 'origin', 'link', 'armature', 'friction')
+_FRICTION_KEYS = ('viscous',)
 _TRANSFORM_KEYS = ('xyz', 'rpy')
 _LINK_KEYS = ('name', 'mass', 'com', 'inertia', 'flexible')
 _RIGID_KEYS = ('mass', 'com', 'inertia')
 _INERTIA_KEYS = ('ixx', 'iyy', 'izz', 'ixy', 'ixz', 'iyz')
 _FLEXIBLE_KEYS = ('length', 'mass_per_length', 'flexural_rigidity', 'bending', 'modes',
-                  'shape', 'tip_rotation', 'mode_names')
-_SHAPE_KEYS = ('polynomial',)
+                  'shape', 'tip_rotation', 'mode_names', 'damping_ratio',
+                  'geometric_stiffening')
+_SHAPE_KEYS = ('polynomial', 'clamped_mass')
+_CLAMPED_MASS_KEYS = ('tip_mass', 'tip_inertia')
 
 Source = Union[str, 'os.PathLike[str]']
 
@@ -277,11 +314,45 @@ def system_from_document(doc: Mapping[Any, Any], source: Optional[str] = None) -
         if key not in doc:
             raise DescriptionError(key, 'is required')
     gravity = _vector3(doc['gravity'], parameters, 'gravity')
-    registry = _Registry(parameters)
+    strict = doc.get('strict_inertia', False)
+    if not isinstance(strict, bool):
+        raise DescriptionError('strict_inertia', 'must be true or false, '
+                                                 f'got {describe_value(strict)}')
+    registry = _Registry(parameters, strict)
     large_arm = _arm(doc['large_arm'], parameters, 'large_arm', registry)
     small_arm = _arm(doc['small_arm'], parameters, 'small_arm', registry)
-    return System(name=name, gravity=gravity, parameters=parameters,
-                  large_arm=large_arm, small_arm=small_arm, source=source)
+    system = System(name=name, gravity=gravity, parameters=parameters,
+                    large_arm=large_arm, small_arm=small_arm, source=source,
+                    strict_inertia=strict, warnings=tuple(registry.warnings))
+    refuse_unsupported(system)
+    return system
+
+
+def refuse_unsupported(system: System) -> None:
+    """
+    Refuse description fields whose physics is not implemented yet, naming the field.
+
+    Each check goes when its physics lands, so that no field is ever silently ignored.
+    """
+    for arm_key in ('large_arm', 'small_arm'):
+        for k, joint in enumerate(getattr(system, arm_key).joints):
+            path = f'{arm_key}.joints[{k}]'
+            if joint.viscous_friction != ZERO:
+                raise DescriptionError(f'{path}.friction.viscous',
+                                       'joint friction is not supported yet')
+            link = joint.link
+            if not isinstance(link, FlexibleLink):
+                continue
+            flexible = f'{path}.link.flexible'
+            if any(z != ZERO for z in link.damping_ratio):
+                raise DescriptionError(f'{flexible}.damping_ratio',
+                                       'structural damping is not supported yet')
+            if link.geometric_stiffening:
+                raise DescriptionError(f'{flexible}.geometric_stiffening',
+                                       'geometric stiffening is not supported yet')
+            if isinstance(link.shape, ClampedMass):
+                raise DescriptionError(f'{flexible}.shape.clamped_mass',
+                                       'the clamped_mass mode family is not supported yet')
 
 
 def arm_from_document(doc: Mapping[Any, Any], parameters: Mapping[str, float],
@@ -574,9 +645,12 @@ def _transform(value: Any, parameters: Mapping[str, float], path: str) -> Transf
 class _Registry:
     """Track coordinate and link names with their paths to refuse duplicates."""
 
-    def __init__(self, parameters: Mapping[str, float]) -> None:
+    def __init__(self, parameters: Mapping[str, float], strict_inertia: bool = False) -> None:
         self.parameters = parameters
-        self.seen: Dict[str, Dict[str, str]] = {'coordinate': {}, 'link': {}}
+        self.strict_inertia = strict_inertia
+        self.warnings: List[str] = []
+        self.seen: Dict[str, Dict[str, str]] = {'coordinate': {}, 'link': {},
+                                                'fixed joint': {}}
 
     def coordinate(self, name: Any, path: str, note: str = '') -> None:
         """Register a joint or modal coordinate name; ``note`` marks derived names."""
@@ -595,7 +669,18 @@ class _Registry:
             if name + suffix in self.parameters:
                 raise DescriptionError(path, f'parameter {name + suffix!r} clashes with '
                                              f'the velocity of coordinate {name!r}{note}')
+        if name in self.seen['fixed joint']:
+            raise DescriptionError(path, f'duplicate joint name {name!r}{note} (also used at '
+                                         f"{self.seen['fixed joint'][name]})")
         self._add('coordinate', name, path, note)
+
+    def fixed_joint(self, name: Any, path: str) -> None:
+        """Register the name of a fixed joint: any text, unique among the joint names."""
+        _text(name, path)
+        if name in self.seen['coordinate']:
+            raise DescriptionError(path, f'duplicate joint name {name!r} (also used at '
+                                         f"{self.seen['coordinate'][name]})")
+        self._add('fixed joint', name, path, '')
 
     def link(self, name: str, path: str, note: str = '') -> None:
         """Register a link name."""
@@ -630,6 +715,8 @@ def _arm(doc: Any, parameters: Mapping[str, float], path: str,
         raise DescriptionError(joints_path, 'must list at least one joint')
     joints = tuple(_joint(item, parameters, f'{joints_path}[{k}]', registry)
                    for k, item in enumerate(joints_doc))
+    if all(joint.is_fixed for joint in joints):
+        raise DescriptionError(joints_path, 'must list at least one joint that is not fixed')
     tip = _transform(doc['tip'], parameters, _join(path, 'tip')) if 'tip' in doc \
         else Transform()
     return Arm(name=name, joints=joints, tip=tip)
@@ -640,16 +727,27 @@ def _joint(doc: Any, parameters: Mapping[str, float], path: str,
     """Build one joint and its link."""
     _mapping(doc, path)
     _check_keys(doc, _JOINT_KEYS, path)
-    for key in ('name', 'type', 'axis'):
+    for key in ('name', 'type'):
         if key not in doc:
             raise DescriptionError(f'{path}.{key}', 'is required')
-    name = doc['name']
-    registry.coordinate(name, f'{path}.name')
     joint_type = doc['type']
     if not isinstance(joint_type, str) or joint_type not in JOINT_TYPES:
-        raise DescriptionError(f'{path}.type', "must be 'revolute' or 'prismatic', "
-                                               f'got {describe_value(joint_type)}')
-    axis = _axis(doc['axis'], parameters, f'{path}.axis')
+        raise DescriptionError(f'{path}.type', "must be 'revolute', 'prismatic' or "
+                                               f"'fixed', got {describe_value(joint_type)}")
+    name = doc['name']
+    fixed = joint_type == 'fixed'
+    if fixed:
+        for key in ('axis', 'armature', 'friction'):
+            if key in doc:
+                raise DescriptionError(f'{path}.{key}', 'a fixed joint has no coordinate, '
+                                                        f'so no {key}')
+        registry.fixed_joint(name, f'{path}.name')
+        axis = None
+    else:
+        if 'axis' not in doc:
+            raise DescriptionError(f'{path}.axis', 'is required')
+        registry.coordinate(name, f'{path}.name')
+        axis = _axis(doc['axis'], parameters, f'{path}.axis')
     origin = _transform(doc['origin'], parameters, f'{path}.origin') if 'origin' in doc \
         else Transform()
     if 'link' in doc:
@@ -657,7 +755,19 @@ def _joint(doc: Any, parameters: Mapping[str, float], path: str,
     else:
         link = RigidLink(name=f'{name}_link')
         registry.link(link.name, f'{path}.name', ' (default link name)')
-    return Joint(name=name, type=joint_type, axis=axis, origin=origin, link=link)
+    if fixed and isinstance(link, FlexibleLink):
+        raise DescriptionError(f'{path}.link.flexible', 'a fixed joint carries a rigid link '
+                                                        '(a flexible link needs a joint '
+                                                        'that drives it)')
+    armature = _nonnegative(doc, 'armature', parameters, path)
+    viscous = ZERO
+    if 'friction' in doc:
+        friction_path = f'{path}.friction'
+        friction = _mapping(doc['friction'], friction_path, 'a mapping {viscous: b}')
+        _check_keys(friction, _FRICTION_KEYS, friction_path)
+        viscous = _nonnegative(friction, 'viscous', parameters, friction_path)
+    return Joint(name=name, type=joint_type, axis=axis, origin=origin, link=link,
+                 armature=armature, viscous_friction=viscous)
 
 
 def _axis(value: Any, parameters: Mapping[str, float], path: str) -> Vector3:
@@ -692,11 +802,11 @@ def _link(doc: Any, parameters: Mapping[str, float], path: str,
             raise DescriptionError(path, "give either 'flexible' or mass/com/inertia, "
                                          f"not both (found {', '.join(both)})")
         return _flexible(doc['flexible'], name, parameters, path, registry)
-    return _rigid(doc, name, parameters, path)
+    return _rigid(doc, name, parameters, path, registry)
 
 
 def _rigid(doc: Mapping[Any, Any], name: str, parameters: Mapping[str, float],
-           path: str) -> RigidLink:
+           path: str, registry: _Registry) -> RigidLink:
     """Build a rigid link and check its mass and inertia at the defaults."""
     mass = _scalar(doc['mass'], parameters, f'{path}.mass') if 'mass' in doc else ZERO
     com = _vector3(doc['com'], parameters, f'{path}.com') if 'com' in doc \
@@ -716,19 +826,27 @@ def _rigid(doc: Mapping[Any, Any], name: str, parameters: Mapping[str, float],
                                                'with the default parameters')
     values = {key: _default(getattr(inertia, key), parameters, f'{inertia_path}.{key}')
               for key in _INERTIA_KEYS}
-    _check_inertia(values, mass_value, inertia_path)
+    warning = _check_inertia(values, mass_value, inertia_path, registry.strict_inertia)
+    if warning:
+        registry.warnings.append(warning)
     return RigidLink(name=name, mass=mass, com=com, inertia=inertia)
 
 
-def _check_inertia(values: Mapping[str, float], mass: float, path: str) -> None:
-    """Check symmetry-implied PSD and the triangle inequalities of an inertia."""
+def _check_inertia(values: Mapping[str, float], mass: float, path: str,
+                   strict: bool = False, context: str = 'with the default parameters') -> str:
+    """
+    Check that an inertia is positive semi-definite; return a warning or ''.
+
+    A tensor that breaks the triangle inequality (a body lumped for planar motion) is
+    accepted with a warning, or refused when ``strict`` (``strict_inertia: true``).
+    """
     scale = max(abs(v) for v in values.values())
     if mass == 0.0:
         if scale > PSD_TOLERANCE:
             raise DescriptionError(path, 'a massless link must have zero inertia')
-        return
+        return ''
     if scale == 0.0:
-        return
+        return 
     matrix = np.array([[values['ixx'], values['ixy'], values['ixz']],
                        [values['ixy'], values['iyy'], values['iyz']],
                        [values['ixz'], values['iyz'], values['izz']]]) / scale
@@ -736,15 +854,32 @@ def _check_inertia(values: Mapping[str, float], mass: float, path: str) -> None:
     if moments[0] < -PSD_TOLERANCE:
         shown = ', '.join(f'{m * scale:.6g}' for m in moments)
         raise DescriptionError(path, 'must be positive semi-definite, principal moments '
-                                     f'are {shown} with the default parameters')
+                                     f'are {shown} {context}')
     total = float(np.sum(moments))
     largest = float(moments[-1])
-    if largest > total - largest + TRIANGLE_TOLERANCE:
-        shown = ', '.join(f'{m * scale:.6g}' for m in moments)
-        raise DescriptionError(path, 'violates the triangle inequality (each principal '
-                                     'moment must be at most the sum of the other two); '
-                                     f'principal moments are {shown} with the default '
-                                     'parameters')
+    if largest <= total - largest + TRIANGLE_TOLERANCE:
+        return ''
+    shown = ', '.join(f'{m * scale:.6g}' for m in moments)
+    reason = ('violates the triangle inequality (each principal moment at most the sum of '
+              f'the other two): principal moments are {shown} {context}')
+    if strict:
+        raise DescriptionError(path, f'{reason} (strict_inertia: true)')
+    return (f'{path}: {reason}; accepted as a body lumped for planar motion '
+            '(strict_inertia: true refuses it)')
+
+
+def _nonnegative(doc: Mapping[Any, Any], key: str, parameters: Mapping[str, float],
+                 path: str) -> Expr:
+    """Parse an optional scalar (default 0) that must be >= 0 at the defaults."""
+    key_path = _join(path, key)
+    if key not in doc:
+        return ZERO
+    expr = _scalar(doc[key], parameters, key_path)
+    value = _default(expr, parameters, key_path)
+    if not value >= 0.0:
+        raise DescriptionError(key_path, f'must be >= 0, got {value:.9g} '
+                                         'with the default parameters')
+    return expr
 
 
 def _positive(doc: Mapping[Any, Any], key: str, parameters: Mapping[str, float],
@@ -799,22 +934,56 @@ def _flexible(doc: Any, name: str, parameters: Mapping[str, float], link_path: s
         for mode_name in names:
             registry.coordinate(mode_name, f'{link_path}.name',
                                 ' (default mode name; give mode_names)')
+    damping = _damping_ratio(doc, modes, parameters, path)
+    stiffening = doc.get('geometric_stiffening', False)
+    if not isinstance(stiffening, bool):
+        raise DescriptionError(f'{path}.geometric_stiffening', 'must be true or false, '
+                                                               f'got {describe_value(stiffening)}')
     return FlexibleLink(name=name, length=length, mass_per_length=mass_per_length,
                         flexural_rigidity=rigidity, bending=bending, modes=modes,
-                        shape=shape, tip_rotation=tip_rotation, mode_names=names)
+                        shape=shape, tip_rotation=tip_rotation, mode_names=names,
+                        damping_ratio=damping, geometric_stiffening=stiffening)
+
+
+def _damping_ratio(doc: Mapping[Any, Any], modes: int, parameters: Mapping[str, float],
+                   path: str) -> Tuple[Expr, ...]:
+    """Parse ``damping_ratio``: one scalar for every mode, or a list of one per mode."""
+    key_path = f'{path}.damping_ratio'
+    if 'damping_ratio' not in doc:
+        return (ZERO,) * modes
+    value = doc['damping_ratio']
+    if isinstance(value, (list, tuple)):
+        if len(value) != modes:
+            raise DescriptionError(key_path, f'must be a scalar or a list of {modes} '
+                                             f'scalar(s), one per mode, got {describe_value(value)}')
+        items = [(item, f'{key_path}[{k}]') for k, item in enumerate(value)]
+    else:
+        items = [(value, key_path)] * modes
+    ratios = []
+    for item, item_path in items:
+        expr = _scalar(item, parameters, item_path)
+        number = _default(expr, parameters, item_path)
+        if not number >= 0.0:
+            raise DescriptionError(item_path, f'must be >= 0, got {number:.9g} '
+                                              'with the default parameters')
+        ratios.append(expr)
+    return tuple(ratios)
 
 
 def _shape(value: Any, modes: int, parameters: Mapping[str, float],
            path: str) -> ModeShape:
-    """Parse ``clamped_free`` or ``{polynomial: [[c2, c3, ...], ...]}``."""
+    """Parse ``clamped_free``, ``{polynomial: [[c2, ...], ...]}`` or ``{clamped_mass: ...}``."""
     if value == 'clamped_free' and isinstance(value, str):
         return ClampedFree()
     if not isinstance(value, Mapping):
-        raise DescriptionError(path, "must be 'clamped_free' or {polynomial: [[c2, c3, "
-                                     f'...], ...]}}, got {describe_value(value)}')
+        raise DescriptionError(path, "must be 'clamped_free', {polynomial: [[c2, c3, "
+                                     '...], ...]} or {clamped_mass: {tip_mass: m, '
+                                     f'tip_inertia: J}}}}, got {describe_value(value)}')
     _check_keys(value, _SHAPE_KEYS, path)
-    if 'polynomial' not in value:
-        raise DescriptionError(f'{path}.polynomial', 'is required')
+    if len(value) != 1:
+        raise DescriptionError(path, 'give one mode family (polynomial or clamped_mass)')
+    if 'clamped_mass' in value:
+        return _clamped_mass(value['clamped_mass'], parameters, f'{path}.clamped_mass')
     rows = value['polynomial']
     rows_path = f'{path}.polynomial'
     if not isinstance(rows, (list, tuple)) or len(rows) != modes:
@@ -835,3 +1004,14 @@ def _shape(value: Any, modes: int, parameters: Mapping[str, float],
                                              'parameters')
         coefficients.append(terms)
     return Polynomial(coefficients=tuple(coefficients))
+
+
+def _clamped_mass(value: Any, parameters: Mapping[str, float], path: str) -> ClampedMass:
+    """Parse ``{tip_mass: m, tip_inertia: J}``; an omitted entry defaults from the small arm."""
+    if value is None:
+        value = {}
+    _mapping(value, path, 'a mapping {tip_mass: m, tip_inertia: J}')
+    _check_keys(value, _CLAMPED_MASS_KEYS, path)
+    entries = {key: _nonnegative(value, key, parameters, path) if value.get(key) is not None
+               else None for key in _CLAMPED_MASS_KEYS}
+    return ClampedMass(**entries)

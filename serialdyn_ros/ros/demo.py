@@ -357,8 +357,9 @@ def run(args: argparse.Namespace) -> int:
     preset = PRESETS.get(config, DEFAULT_PRESET)
     system_file = config_path(config) if config in CONFIGS else os.path.abspath(config)
     _, system = load_description(system_file)
-    joints = [j.name for j in system.large_arm.joints + system.small_arm.joints]
-    types = {j.name: j.type for j in system.large_arm.joints + system.small_arm.joints}
+    moving = system.large_arm.moving_joints + system.small_arm.moving_joints
+    joints = [j.name for j in moving]
+    types = {j.name: j.type for j in moving}
     kp = args.kp if args.kp is not None else preset['kp']
     kd = args.kd if args.kd is not None else preset['kd']
     bindir = executable_dir()

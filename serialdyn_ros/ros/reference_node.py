@@ -75,7 +75,7 @@ class ReferenceNode(Node):
         _, system = load_description(self.get_parameter('system_file').value,
                                      self.get_parameter('large_arm').value,
                                      self.get_parameter('small_arm').value)
-        all_joints = system.large_arm.joints + system.small_arm.joints
+        all_joints = system.large_arm.moving_joints + system.small_arm.moving_joints
         types = {j.name: j.type for j in all_joints}
         joints = list(self.get_parameter('joints').value) or [j.name for j in all_joints]
         unknown = [j for j in joints if j not in types]
