@@ -14,6 +14,8 @@ Command                         Output
 ``serialdyn derive SYSTEM``     closed-form terms (text as the paper prints them, latex,
                                 python or json), see :mod:`serialdyn_ros.core.printing`
 ``serialdyn info SYSTEM``       coordinates, actuated joints, parameters, beam constants
+``serialdyn modes SYSTEM``      natural frequencies (Hz) and mode shapes at ``--q``, joints
+                                ``--hold`` or free (:mod:`serialdyn_ros.core.natural_modes`)
 ``serialdyn time SYSTEM``       derivation times of the composed and direct routes
 ``serialdyn plot SYSTEM``       a PNG: heat map of M with its blocks (``--what inertia``), or
                                 a run's joint tracking (``--what tracking --input RUN.json``),
@@ -278,6 +280,38 @@ def command_eval(args: argparse.Namespace) -> int:
     _finite(document)
     indent = args.indent if args.indent is not None and args.indent >= 0 else None
     sys.stdout.write(json.dumps(document, indent=indent, allow_nan=False) + '\n')
+    return 0
+
+
+def command_modes(args: argparse.Namespace) -> int:
+    """Print the natural frequencies and mode shapes at a configuration."""
+    from .core.natural_modes import natural_modes
+    from .core.pipeline import build_model
+    system = load(args.system)
+    overrides = parse_settings(args.set, system.parameters)
+    gravity = parse_numbers(args.gravity, '--gravity')
+    if gravity is not None and len(gravity) != 3:
+        raise CliError(f'--gravity: expected 3 values (gx gy gz), got {len(gravity)}')
+    q = state_vector(args.q, '--q', system.coordinate_names)
+    hold = [name.strip() for group in args.hold or () for word in group
+            for name in word.split(',') if name.strip()]
+    joints = list(system.large_arm.joint_names + system.small_arm.joint_names)
+    hold = joints if hold == ['all'] else hold
+    unknown = [name for name in hold if name not in joints]
+    if unknown:
+        raise CliError(f'--hold: {", ".join(unknown)} not a joint of {system.name} '
+                       f'(joints: {", ".join(joints)}, or all)')
+    cache_dir = None if args.no_cache else (args.cache_dir or _default_cache_dir())
+    try:
+        model = build_model(system, method=args.method, cache_dir=cache_dir)
+        model.set_values(overrides, gravity)
+        modes = natural_modes(model, q, hold, relax=not args.no_relax)
+    except (ValueError, OSError, RuntimeError, np.linalg.LinAlgError) as error:
+        raise CliError(f'cannot compute the natural modes: {error}') from None
+    document = dict(system=system.name, **modes.to_json())
+    _finite(document)
+    sys.stdout.write(json.dumps(document, indent=1) + '\n' if args.format == 'json'
+                     else modes.to_text(system.name))
     return 0
 
 
@@ -606,6 +640,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--no-cache', action='store_true', help='do not use the model cache')
     p.add_argument('--indent', type=int, default=None, help='indent the JSON output')
     p.set_defaults(handler=command_eval)
+
+    p = commands.add_parser('modes', help='natural frequencies (Hz) and mode shapes at a '
+                                          'configuration, joints held or free')
+    _add_system(p)
+    p.add_argument('--q', nargs='+', metavar='V', help='configuration, in model order '
+                   '(default zeros); the modal coordinates start the static relaxation')
+    p.add_argument('--hold', nargs='+', action='append', metavar='JOINT',
+                   help='joints to clamp (comma separated, or all); default: all free')
+    p.add_argument('--no-relax', action='store_true', help='linearise at --q as given '
+                   '(default: modal coordinates moved to their static equilibrium first)')
+    p.add_argument('--set', nargs='+', action='append', metavar='NAME=VALUE',
+                   help='override parameter values')
+    p.add_argument('--gravity', nargs='+', metavar='G', help='gravity vector gx gy gz')
+    p.add_argument('--format', choices=('text', 'json'), default='text')
+    _add_method(p)
+    p.add_argument('--cache-dir', default=cache_default, help='model cache directory')
+    p.add_argument('--no-cache', action='store_true', help='do not use the model cache')
+    p.set_defaults(handler=command_modes)
 
     p = commands.add_parser('derive', help='print the closed-form terms')
     _add_system(p)
