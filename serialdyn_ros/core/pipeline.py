@@ -44,7 +44,7 @@ from __future__ import annotations
 from collections import OrderedDict
 import threading
 import time
-from typing import Dict, Optional
+from typing import Callable, Dict, Optional
 
 from . import cache, codegen
 from .arm import ArmModel, derive_arm
@@ -119,17 +119,60 @@ def _from_cache(system: System, method: str, found: cache.Loaded) -> NumericMode
     return NumericModel(None, _kernels=kernels, _info=info, _system=system)
 
 
+#: ``progress(stage, seconds)`` is told when a stage starts (``seconds`` None) and ends.
+Progress = Callable[[str, Optional[float]], None]
+STAGES = ('load', 'derive', 'generate', 'compile', 'store')
+
+
+def _quiet(stage: str, seconds: Optional[float]) -> None:
+    """Ignore progress."""
+
+
+def load_model(system: System, *, method: str = 'composed', cache_dir: str,
+               backend: str = 'c') -> Optional[NumericModel]:
+    """
+    Return the model of ``system`` from the cache if it holds a verified entry, else None.
+
+    Never derives anything: this is what a process does after another one (see
+    :mod:`serialdyn_ros.core.build_worker`) stored the entry.
+    """
+    backend = resolve_backend(backend)
+    if backend != 'c':
+        return None
+    start = time.perf_counter()
+    key = cache.cache_key(system, method, backend)
+    found = cache.load(cache_dir, key)
+    if found.status != 'hit':
+        return None
+    try:
+        numeric = _from_cache(system, method, found)
+    except (ValueError, KeyError, TypeError, OSError, codegen.CodegenError):
+        return None
+    numeric.cache_status, numeric.cache_note = 'hit', found.note
+    numeric.build_seconds = {'load': time.perf_counter() - start,
+                             'total': time.perf_counter() - start}
+    return numeric
+
+
 def build_model(system: System, *, method: str = 'composed', cache_dir: Optional[str] = None,
-                backend: str = 'auto') -> NumericModel:
-    """Return a compiled numeric model of ``system`` (derived, or loaded from the cache)."""
+                backend: str = 'auto', progress: Optional[Progress] = None) -> NumericModel:
+    """
+    Return a compiled numeric model of ``system`` (derived, or loaded from the cache).
+
+    ``progress`` (optional) is called at the start (``seconds`` None) and end of each of
+    :data:`STAGES` that runs.
+    """
+    progress = progress or _quiet
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     backend = resolve_backend(backend)
     seconds: Dict[str, float] = {}
     start = time.perf_counter()
     if cache_dir is None or backend != 'c':
+        progress('derive', None)
         model = derive_with_cache(system, method)
         seconds['derive'] = time.perf_counter() - start
+        progress('derive', seconds['derive'])
         numeric = NumericModel(model, backend=backend)
         seconds['total'] = time.perf_counter() - start
         numeric.cache_status = 'disabled' if cache_dir is None else 'unsupported'
@@ -138,9 +181,11 @@ def build_model(system: System, *, method: str = 'composed', cache_dir: Optional
         numeric.build_seconds = seconds
         return numeric
 
+    progress('load', None)
     key = cache.cache_key(system, method, backend)
     found = cache.load(cache_dir, key)
     note = found.note
+    progress('load', time.perf_counter() - start)
     if found.status == 'hit':
         try:
             numeric = _from_cache(system, method, found)
@@ -153,17 +198,24 @@ def build_model(system: System, *, method: str = 'composed', cache_dir: Optional
             numeric.build_seconds = seconds
             return numeric
 
+    mark = time.perf_counter()
+    progress('derive', None)
     model = derive_with_cache(system, method)
-    seconds['derive'] = time.perf_counter() - start
+    seconds['derive'] = time.perf_counter() - mark
+    progress('derive', seconds['derive'])
     params, constant_syms = parameter_symbols(model)
     info = model_info(model, params)
     try:
         mark = time.perf_counter()
+        progress('generate', None)
         source = codegen.generate(model, params, constant_syms)
         seconds['generate'] = time.perf_counter() - mark
+        progress('generate', seconds['generate'])
         mark = time.perf_counter()
+        progress('compile', None)
         library = compile_in_memory(source)
         seconds['compile'] = time.perf_counter() - mark
+        progress('compile', seconds['compile'])
         kernels = CompiledKernels(library, info)
     except codegen.CodegenError as exc:
         fallback = next(b for b in available_backends() if b != 'c')
@@ -176,7 +228,10 @@ def build_model(system: System, *, method: str = 'composed', cache_dir: Optional
     numeric = NumericModel(model, _kernels=kernels, _info=info, _system=system)
     meta = {'backend': 'c', 'info': info.to_json(), 'code_version': cache.code_version(),
             'seconds': {k: round(v, 4) for k, v in seconds.items()}}
+    mark = time.perf_counter()
+    progress('store', None)
     status, stored_note = cache.store(cache_dir, key, source, library, meta)
+    progress('store', time.perf_counter() - mark)
     if status == 'stored' and found.status in ('invalid',):
         status = 'rebuilt'
     if found.status == 'untrusted':
