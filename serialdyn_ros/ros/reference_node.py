@@ -10,7 +10,9 @@ the node publishes on ``~/reference`` (remap it to ``/dynamics_node/reference``)
 ``JointTrajectory`` whose
 points, ``point_spacing`` apart, cover ``[stamp, stamp + lead + horizon]`` with positions,
 velocities and accelerations; the stamp is ``lead`` seconds in the past so that the
-consumer never samples before the first point.
+consumer never samples before the first point.  While the clock is still below ``lead``
+(a simulated ``/clock`` starting at 0) the stamp is :data:`EARLIEST_STAMP_NS`, 1 ns: a
+stamp cannot be negative, and a zero stamp would mean "start when received".
 
 Joints come from ``joints`` or, by default, every joint of the description (they are the
 actuated joints); the default amplitude is 0.2 m for prismatic and 0.3 rad for revolute
@@ -20,7 +22,7 @@ joints.
 from __future__ import annotations
 
 import math
-from typing import Optional, Sequence
+from typing import Dict, Optional, Sequence
 
 from builtin_interfaces.msg import Duration
 import numpy as np
@@ -36,6 +38,18 @@ from serialdyn_ros.ros.reference import SineReference
 
 NODE_NAME = 'reference_node'
 DEFAULT_AMPLITUDE = {'prismatic': 0.2, 'revolute': 0.3}
+#: Earliest stamp of a window (a zero stamp would tell the consumer "start when received").
+EARLIEST_STAMP_NS = 1
+
+
+def window_start_nanoseconds(now_ns: int, lead_ns: int) -> int:
+    """
+    Return the stamp (ns) of the window published at ``now_ns``: ``lead_ns`` before it.
+
+    The stamp never goes below :data:`EARLIEST_STAMP_NS`, so a clock still below the lead
+    (simulated time just started) gives a valid, positive stamp.
+    """
+    return max(int(now_ns) - int(lead_ns), EARLIEST_STAMP_NS)
 
 
 class ReferenceNode(Node):
@@ -87,14 +101,16 @@ class ReferenceNode(Node):
         self._amplitude = amplitude or [DEFAULT_AMPLITUDE[types[j]] for j in joints]
         spacing = float(self.get_parameter('point_spacing').value)
         horizon = float(self.get_parameter('horizon').value)
-        self._lead = float(self.get_parameter('lead').value)
+        lead = float(self.get_parameter('lead').value)
         rate = float(self.get_parameter('rate').value)
-        if not (spacing > 0.0 and horizon > 0.0 and self._lead >= 0.0 and rate > 0.0):
+        if not (spacing > 0.0 and horizon > 0.0 and lead >= 0.0 and rate > 0.0):
             raise ValueError('point_spacing, horizon and rate must be > 0, lead >= 0')
-        count = int(math.ceil((self._lead + horizon) / spacing)) + 1
+        self._lead_ns = int(round(lead * 1e9))
+        count = int(math.ceil((lead + horizon) / spacing)) + 1
         self._offsets = np.arange(count) * spacing
         self._generator: Optional[SineReference] = None
         self._t0: Optional[float] = None
+        self._seen: Dict[str, float] = {}
         self._pub = self.create_publisher(JointTrajectory, '~/reference',
                                           QoSProfile(depth=10,
                                                      reliability=ReliabilityPolicy.RELIABLE))
@@ -122,8 +138,7 @@ class ReferenceNode(Node):
         """Center the trajectory on the first measured positions of all the joints."""
         if self._generator is not None:
             return
-        known = dict(zip(msg.name, msg.position))
-        self._seen = {**getattr(self, '_seen', {}), **known}
+        self._seen.update(zip(msg.name, msg.position))
         if all(j in self._seen for j in self.joints):
             center = [float(self._seen[j]) for j in self.joints]
             if all(math.isfinite(c) for c in center):
@@ -134,16 +149,16 @@ class ReferenceNode(Node):
         """Publish the next window of trajectory points."""
         if self._generator is None:
             return
-        now = self.get_clock().now().nanoseconds * 1e-9
-        if now == 0.0:
+        now_ns = self.get_clock().now().nanoseconds
+        if now_ns == 0:
             return              # use_sim_time and no /clock yet
         if self._t0 is None:
-            self._t0 = now + float(self.get_parameter('start_delay').value)
-        start = now - self._lead
-        times = start + self._offsets
+            self._t0 = now_ns * 1e-9 + float(self.get_parameter('start_delay').value)
+        start_ns = window_start_nanoseconds(now_ns, self._lead_ns)
+        times = start_ns * 1e-9 + self._offsets
         pos, vel, acc = self._generator.sample(times - self._t0)
         msg = JointTrajectory()
-        msg.header.stamp = Time(nanoseconds=int(round(start * 1e9))).to_msg()
+        msg.header.stamp = Time(nanoseconds=start_ns).to_msg()
         msg.joint_names = list(self.joints)
         points = []
         for k, offset in enumerate(self._offsets):
