@@ -9,12 +9,15 @@ statistics.
 
 from __future__ import annotations
 
+import argparse
 import array
 import hashlib
 import json
 import os
 from pathlib import Path
-from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
+import re
+import sys
+from typing import Any, Callable, Dict, List, Mapping, NoReturn, Optional, Sequence, Tuple
 
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -328,30 +331,104 @@ def spin(node: Any, kind: str = 'single_threaded') -> None:
         executor.shutdown()
 
 
+ROS_ARGUMENTS_HELP = """\
+ROS arguments (after --ros-args; see the ROS 2 docs "Passing ROS arguments to nodes"):
+  -p NAME:=VALUE          set a parameter (YAML value), e.g. -p kp:=[100.0]
+  --params-file FILE      read parameters from a YAML file (/**: ros__parameters: ...)
+  -r FROM:=TO             remap a topic or service, or rename the node (-r __node:=NAME)
+  --log-level LEVEL       debug, info, warn, error or fatal
+Parameters: `ros2 param list` / `ros2 param describe <node> <name>` on the running node,
+and the README's node section."""
+
+
+class OneLineArgumentParser(argparse.ArgumentParser):
+    """An argparse parser whose usage errors are one stderr line and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        """Print ``<prog>: error: <message>`` and exit 2 (no usage dump)."""
+        print(f'{self.prog}: error: {message} (see {self.prog} --help)', file=sys.stderr)
+        raise SystemExit(2)
+
+
+def usage_text(name: str, summary: str, details: str = '') -> str:
+    """Return the ``--help`` text of a node executable."""
+    parts = [f'usage: {name} [-h] [--ros-args [-p NAME:=VALUE] [--params-file FILE] '
+             '[-r FROM:=TO] ...]', '', summary.strip()]
+    if details:
+        parts += ['', details.strip()]
+    parts += ['', ROS_ARGUMENTS_HELP]
+    return '\n'.join(parts)
+
+
+def _one_line(error: Exception) -> str:
+    """Return an rcl error message without its C source locations."""
+    text = re.sub(r',? at /[^,]*?:\d+', '', str(error))
+    return ' '.join(text.split())
+
+
+def check_arguments(name: str, argv: Sequence[str], usage: str) -> Optional[int]:
+    """
+    Check a node's command line; return the exit code when it must not start, else None.
+
+    ``--help``/``-h`` (outside ``--ros-args``) prints ``usage`` and gives 0; malformed ROS
+    arguments (a missing ``--params-file``, a bad ``-p`` rule) and unknown arguments print
+    one ``<name>: error: ...`` line on stderr and give 2.  rcl parses the arguments here
+    without a context, so nothing else is printed.
+    """
+    from rclpy.utilities import remove_ros_args
+    try:
+        rest = remove_ros_args(list(argv))
+    except RuntimeError as error:           # rclpy's RCLInvalidROSArgsError
+        text = _one_line(error)
+        if type(error).__name__ == 'UnknownROSArgsError':
+            text = f'unknown ROS arguments after --ros-args: {text}'
+        print(f'{name}: error: {text} (see {name} --help)', file=sys.stderr)
+        return 2
+    extra = list(rest[1:])
+    if '-h' in extra or '--help' in extra:
+        print(usage)
+        return 0
+    if extra:
+        print(f'{name}: error: unrecognized arguments: {" ".join(extra)} (ROS arguments '
+              f'go after --ros-args; see {name} --help)', file=sys.stderr)
+        return 2
+    return None
+
+
 def run_node(factory: Callable[[], Any], name: str,
-             args: Optional[Sequence[str]] = None) -> int:
+             args: Optional[Sequence[str]] = None, usage: str = '') -> int:
     """
     Run the node made by ``factory`` until SIGINT/SIGTERM; return the exit code.
 
-    0 after a signal, 1 when the node cannot start (the reason is logged), the code of a
-    ``SystemExit`` raised by a callback.  SIGINT does not raise ``KeyboardInterrupt`` in
-    the middle of a callback: rclpy's handler shuts the context down and the executor
-    returns (the Python handler it chains to only records the request).  A signal that
-    shuts the context down while the executor builds its wait set (rclpy then raises an
-    ``RCLError``) also counts as a clean stop.
+    0 after a signal (also one during start-up) or ``--help``, 2 for bad arguments (one
+    line, see :func:`check_arguments`), 1 when the node cannot start (the reason is
+    logged), the code of a ``SystemExit`` raised by a callback.  ``args`` is the whole
+    command line (default ``sys.argv``).  SIGINT/SIGTERM do not raise in the middle of a
+    callback: rclpy's handler shuts the context down and the executor returns (the Python
+    handler it chains to only records the request, see :func:`stop_requested`).  A
+    signal that shuts the context down while the executor builds its wait set (rclpy then
+    raises an ``RCLError``) also counts as a clean stop.
     """
     import signal
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    requested = []
+    argv = list(sys.argv if args is None else args)
+    code = check_arguments(name, argv, usage or usage_text(name, f'Run the {name} node.'))
+    if code is not None:
+        return code
 
     def request_stop(signum, frame) -> None:
-        requested.append(signum)
+        _STOP_REQUESTS.append(signum)
 
-    signal.signal(signal.SIGINT, request_stop)
-    rclpy.init(args=args)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, request_stop)
+    try:
+        rclpy.init(args=argv)
+    except Exception as error:  # noqa: B902 - rclpy raises RCLError: one line, exit 1
+        print(f'{name}: error: cannot initialise ROS: {_one_line(error)}', file=sys.stderr)
+        return 1
     node = None
     code = 0
     try:
@@ -360,11 +437,11 @@ def run_node(factory: Callable[[], Any], name: str,
         except (KeyboardInterrupt, ExternalShutdownException):
             raise
         except Exception as error:  # noqa: B902 - report any startup failure, exit 1
-            if requested or not rclpy.ok():
+            if stop_requested() or not rclpy.ok():
                 return 0
             rclpy.logging.get_logger(name).fatal(f'cannot start: {error}')
             return 1
-        if not requested:
+        if not stop_requested():
             spin(node, getattr(node, 'executor_kind', 'single_threaded'))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -378,3 +455,11 @@ def run_node(factory: Callable[[], Any], name: str,
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+_STOP_REQUESTS: List[int] = []
+
+
+def stop_requested() -> bool:
+    """Return whether SIGINT or SIGTERM arrived since :func:`run_node` started."""
+    return bool(_STOP_REQUESTS)

@@ -24,7 +24,7 @@ This process monitors the loop: it samples the reference it sees at every ``join
 stamp, prints the tracking error once a second and, at the end, a summary (RMS error per
 joint, update rate, compute time p50/p99 from ``/dynamics_node/describe``).  Exit code 0 on
 success (also when interrupted: Ctrl-C ends the run early with the summary so far), 1 if a
-process failed, 2 if ``--max-rms`` was exceeded.
+process failed, 2 if ``--max-rms`` was exceeded or for bad arguments (one error line).
 
 ``--record-tracking FILE.json`` writes every tracked sample as a tracking record
 (:mod:`serialdyn_ros.core.plotting`: time since the start of tracking, desired and measured
@@ -67,8 +67,10 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from serialdyn_ros.core.description import DescriptionError
 from serialdyn_ros.core.plotting import TrackingRecordError, write_tracking_record
-from serialdyn_ros.ros.common import config_path, CONFIGS, load_description, time_to_seconds
+from serialdyn_ros.ros.common import (
+    config_path, CONFIGS, load_description, OneLineArgumentParser, time_to_seconds)
 from serialdyn_ros.ros.record import (
     DefinitionError, RecordingUnavailable, require_mcap, TopicRecorder)
 from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
@@ -126,7 +128,7 @@ def executable_dir() -> Path:
 
 def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     """Parse the command line."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineArgumentParser(
         prog='demo', description='Closed-loop computed-torque demo: dynamics_node, sim_node '
                                  'and reference_node, with live tracking error.')
     parser.add_argument('--config', default='mobile_manipulator',
@@ -356,7 +358,11 @@ def run(args: argparse.Namespace) -> int:
     config = args.config
     preset = PRESETS.get(config, DEFAULT_PRESET)
     system_file = config_path(config) if config in CONFIGS else os.path.abspath(config)
-    _, system = load_description(system_file)
+    try:
+        _, system = load_description(system_file)
+    except DescriptionError as error:
+        print(f'demo: error: --config {config}: {error} (see demo --help)', file=sys.stderr)
+        return 2
     moving = system.large_arm.moving_joints + system.small_arm.moving_joints
     joints = [j.name for j in moving]
     types = {j.name: j.type for j in moving}

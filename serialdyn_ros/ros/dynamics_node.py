@@ -97,10 +97,15 @@ from serialdyn_ros.core.urdf import is_urdf_text
 from serialdyn_ros.ros.common import (
     ArrayMessage, CHAIN_END_PARAMETERS, default_cache_dir, default_system_file,
     document_hash, events_executor_available, EXECUTORS, load_description, run_node,
-    SerializedTemplate, time_to_seconds, TimingStats)
+    SerializedTemplate, time_to_seconds, TimingStats, usage_text)
 from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
 
 NODE_NAME = 'dynamics_node'
+USAGE = usage_text(NODE_NAME, (
+    'Publish the coupled dynamics terms (M, C, G, K q, the coupling blocks) and '
+    'computed-torque efforts of two serially connected arms for every joint_states '
+    'message; the description comes from `system_file` (default: the embedded mobile '
+    'manipulator).'), 'Services: ~/describe, ~/export, ~/reload (std_srvs/Trigger).')
 VALUE_PREFIX = 'values.'
 DEFAULT_KP = 100.0
 DEFAULT_KD = 20.0
@@ -1395,7 +1400,7 @@ def _text(value: Any) -> str:
 
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Run the node until SIGINT/SIGTERM (exit code 0); 1 if it cannot start."""
-    return run_node(DynamicsNode, NODE_NAME, args)
+    return run_node(DynamicsNode, NODE_NAME, args, USAGE)
 
 
 if __name__ == '__main__':

@@ -33,10 +33,15 @@ from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from serialdyn_ros.ros.common import default_system_file, load_description, run_node
+from serialdyn_ros.ros.common import (
+    default_system_file, load_description, run_node, usage_text)
 from serialdyn_ros.ros.reference import SineReference
 
 NODE_NAME = 'reference_node'
+USAGE = usage_text(NODE_NAME, (
+    'Stream a smooth sum-of-sines test trajectory (JointTrajectory on ~/reference, remap '
+    'it to /dynamics_node/reference) for the actuated joints of a description, centred '
+    'on `center` or the first measured joint_states.'))
 DEFAULT_AMPLITUDE = {'prismatic': 0.2, 'revolute': 0.3}
 #: Earliest stamp of a window (a zero stamp would tell the consumer "start when received").
 EARLIEST_STAMP_NS = 1
@@ -174,7 +179,7 @@ class ReferenceNode(Node):
 
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Run the node until SIGINT/SIGTERM (exit code 0); 1 if it cannot start."""
-    return run_node(ReferenceNode, NODE_NAME, args)
+    return run_node(ReferenceNode, NODE_NAME, args, USAGE)
 
 
 if __name__ == '__main__':

@@ -54,9 +54,13 @@ from std_msgs.msg import Float64MultiArray
 from serialdyn_ros.core.pipeline import build_model
 from serialdyn_ros.core.simulate import Plant, static_modes
 from serialdyn_ros.ros.common import (
-    default_cache_dir, default_system_file, load_description, run_node)
+    default_cache_dir, default_system_file, load_description, run_node, usage_text)
 
 NODE_NAME = 'sim_node'
+USAGE = usage_text(NODE_NAME, (
+    'Simulate the coupled system of a description (RK4) under received efforts and '
+    'publish joint_states at `rate` Hz: free-running on ~/commands (Float64MultiArray), or '
+    'in lockstep with ~/efforts (JointState) and /clock (`lockstep: true`).'))
 
 
 class SimNode(Node):
@@ -296,7 +300,7 @@ class SimNode(Node):
 
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Run the node until SIGINT/SIGTERM (exit code 0); 1 if it cannot start."""
-    return run_node(SimNode, NODE_NAME, args)
+    return run_node(SimNode, NODE_NAME, args, USAGE)
 
 
 if __name__ == '__main__':
