@@ -76,6 +76,7 @@ def _child(path, cache_dir, mode):
 def derivation_rows(names, rounds):
     """Return rows comparing the derivation routes."""
     from serialdyn_ros.core.arm import derive_arm
+    from serialdyn_ros.core.clamped_mass import tip_loads
     from serialdyn_ros.core.compose import compose, compose_models
     from serialdyn_ros.core.direct import derive_direct
     from serialdyn_ros.core.symbolic import christoffel
@@ -84,8 +85,8 @@ def derivation_rows(names, rounds):
     for name in names:
         system, _ = common.load(name)
         label = common.LABELS[name]
-        large = derive_arm(system.large_arm)
-        small = derive_arm(system.small_arm)
+        large = derive_arm(system.large_arm, tip_loads(system))
+        small = derive_arm(system.small_arm, tip_loads(system))
 
         def direct():
             start = time.perf_counter()

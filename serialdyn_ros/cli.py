@@ -356,8 +356,10 @@ def _number_text(value) -> str:
 
 def system_info(system) -> Dict[str, object]:
     """Return the description of ``system`` shown by ``serialdyn info``."""
+    from .core.clamped_mass import tip_loads
     from .core.modes import beam_constants
     from .core.printing import describe_constant
+    loads = tip_loads(system)
     coordinates = []
     for arm_key, arm in (('large_arm', system.large_arm), ('small_arm', system.small_arm)):
         for joint in arm.moving_joints:
@@ -372,7 +374,7 @@ def system_info(system) -> Dict[str, object]:
     for arm in (system.large_arm, system.small_arm):
         for joint in arm.joints:
             if joint.link.is_flexible:
-                values.update(beam_constants(joint.link).values)
+                values.update(beam_constants(joint.link, loads.get(joint.link.name)).values)
     constants = {}
     for symbol, value in sorted(values.items(), key=lambda kv: str(kv[0])):
         constants[str(symbol)] = {'value': _number_text(value),
@@ -438,12 +440,14 @@ def _best_times(build, repeat: int) -> Dict[str, float]:
 
 def measure_derivation(system, repeat: int = DEFAULT_REPEAT) -> Dict[str, Dict[str, float]]:
     """Return the best wall times (s) of deriving M and G, then C, by both routes."""
+    from .core.clamped_mass import tip_loads
     from .core.compose import arm_moments, compose_models, mount_metric
     from .core.pipeline import arm_model, derive, METHODS
     result = {method: _best_times(lambda m=method: derive(system, m), repeat)
               for method in METHODS}
     # Composition from arm models derived (with their own C) beforehand.
-    large, small = arm_model(system.large_arm), arm_model(system.small_arm)
+    loads = tip_loads(system)
+    large, small = arm_model(system.large_arm, loads), arm_model(system.small_arm, loads)
     large.coriolis()
     small.coriolis()
     arm_moments(small)

@@ -28,7 +28,11 @@ Frames follow the specification: :math:`W_i = W_{i-1} E_{i-1} A_i`, :math:`A_i` 
 prismatic), and the beam tip frame :math:`E = T + \sum_k q_{fk} V_k` with rotation block
 :math:`\mathbf 1 + [\theta]_\times`, :math:`\theta = \psi'(\ell) q_f\,e_z` (bending y) or
 :math:`-\psi'(\ell) q_f\,e_y` (bending z).  Clamped-free modes come from the closed form with
-the roots of :math:`\cos b\cosh b = -1` found by bisection here.
+the roots of :math:`\cos b\cosh b = -1` found by bisection here; ``clamped_mass`` modes from
+the closed form :math:`A[\cosh - \cos - \sigma(\sinh - \sin)]` with the roots of the
+specification's frequency equation found by a grid scan and bisection here, normalised by
+quadrature, the default tip body (mass and inertia about the tip) summed from this model's
+own points at q = 0.
 
 ==================  ========  ========================================================
 Symbol              Shape     Meaning
@@ -51,7 +55,8 @@ from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from serialdyn_ros.core.description import ClampedFree, FlexibleLink, Polynomial, System
+from serialdyn_ros.core.description import (ClampedFree, ClampedMass, FlexibleLink, Polynomial,
+                                            System)
 from serialdyn_ros.core.expressions import evaluate
 
 COMPLEX_STEP = 1e-30
@@ -105,6 +110,56 @@ def cantilever_mode(k: int) -> ModeShape:
                               - s * (np.cosh(b * xi) - np.cos(b * xi))),
         curvature=lambda xi: b * b * (np.cosh(b * xi) + np.cos(b * xi)
                                       - s * (np.sinh(b * xi) + np.sin(b * xi))))
+
+
+def tip_body_function(lam: float, mu: float, j: float) -> float:
+    """Return the specification's tip-body frequency function divided by cosh(lam)."""
+    c, s, ch, sh = math.cos(lam), math.sin(lam), math.cosh(lam), math.sinh(lam)
+    return (1 + c * ch + mu * lam * (c * sh - s * ch) - j * lam ** 3 * (s * ch + c * sh)
+            + mu * j * lam ** 4 * (1 - c * ch)) / ch
+
+
+def tip_body_roots(count: int, mu: float, j: float, step: float = 1e-3) -> List[float]:
+    """Return the first ``count`` roots of :func:`tip_body_function` (scan, then bisection)."""
+    roots: List[float] = []
+    lo = step
+    f_lo = tip_body_function(lo, mu, j)
+    while len(roots) < count:
+        hi = lo + step
+        f_hi = tip_body_function(hi, mu, j)
+        if (f_lo > 0) != (f_hi > 0):
+            a, b, f_a = lo, hi, f_lo
+            for _ in range(200):
+                mid = 0.5 * (a + b)
+                if mid in (a, b):
+                    break
+                f_mid = tip_body_function(mid, mu, j)
+                if (f_mid > 0) == (f_a > 0):
+                    a, f_a = mid, f_mid
+                else:
+                    b = mid
+            roots.append(0.5 * (a + b))
+        lo, f_lo = hi, f_hi
+    return roots
+
+
+def tip_body_mode(lam: float, mu: float, j: float) -> ModeShape:
+    """Return the normalised tip-body mode of root ``lam`` (sigma from the moment condition)."""
+    c, s, ch, sh = math.cos(lam), math.sin(lam), math.cosh(lam), math.sinh(lam)
+    sigma = ((ch + c) - j * lam ** 3 * (sh + s)) / ((sh + s) - j * lam ** 3 * (ch - c))
+
+    def raw(xi, order):
+        x = lam * np.asarray(xi)
+        pairs = ((np.cosh(x) - np.cos(x), np.sinh(x) - np.sin(x)),
+                 (np.sinh(x) + np.sin(x), np.cosh(x) - np.cos(x)),
+                 (np.cosh(x) + np.cos(x), np.sinh(x) + np.sin(x)))
+        first, second = pairs[order]
+        return lam ** order * (first - sigma * second)
+
+    x, w = gauss_legendre(64)
+    scale = 1.0 / math.sqrt(float(np.sum(w * raw(x, 0) ** 2)))
+    return ModeShape(value=lambda xi: scale * raw(xi, 0), slope=lambda xi: scale * raw(xi, 1),
+                     curvature=lambda xi: scale * raw(xi, 2))
 
 
 def polynomial_mode(coefficients: Sequence[float]) -> ModeShape:
@@ -194,6 +249,7 @@ class _Beam:
     rows: List[int]             # coordinate index of each mode
     nodes: np.ndarray           # x_i on [0, length]
     masses: np.ndarray          # rho A w_i
+    tip_body: Optional[tuple] = None    # (modes, mass or None, inertia or None)
 
 
 @dataclass
@@ -226,6 +282,9 @@ class ReferenceModel:
         small[0].origin = large_tip @ small[0].origin
         self.joints = large + small
         self.actuated = tuple(j.name for j in self.joints)
+        for position, joint in enumerate(self.joints):
+            if isinstance(joint.link, _Beam) and joint.link.tip_body is not None:
+                self._tip_body_modes(joint, position)
 
     # -- description -> numbers -------------------------------------------------------------
     def _num(self, expr) -> float:
@@ -257,8 +316,13 @@ class ReferenceModel:
 
     def _beam(self, link: FlexibleLink) -> _Beam:
         length = self._num(link.length)
+        tip_body = None
         if isinstance(link.shape, ClampedFree):
             modes = [cantilever_mode(k) for k in range(1, link.modes + 1)]
+        elif isinstance(link.shape, ClampedMass):
+            modes = []          # chosen once the whole chain is known (the default tip body)
+            tip_body = (link.modes, *(None if e is None else self._num(e)
+                                      for e in (link.shape.tip_mass, link.shape.tip_inertia)))
         elif isinstance(link.shape, Polynomial):
             modes = [polynomial_mode([self._num(c) for c in row])
                      for row in link.shape.coefficients]
@@ -269,7 +333,32 @@ class ReferenceModel:
                      bending=1 if link.bending == 'y' else 2,
                      tip_rotation=link.tip_rotation, modes=modes,
                      rows=[self.row[n] for n in link.mode_names], nodes=x,
-                     masses=self._num(link.mass_per_length) * w)
+                     masses=self._num(link.mass_per_length) * w, tip_body=tip_body)
+
+    def _tip_body_modes(self, joint: _Joint, position: int) -> None:
+        """Set a tip-body beam's modes; the default body is the points beyond its tip."""
+        beam = joint.link
+        count, mass, inertia = beam.tip_body
+        if mass is None or inertia is None:
+            q = np.zeros(self.size)
+            tip = self.link_frames(q)[position] @ transform(np.eye(3), [beam.length, 0, 0])
+            points, masses = [], []
+            offset = 0
+            for k, other in enumerate(self.joints):
+                size = 0 if other.link is None else len(other.link.masses)
+                if k > position and size:
+                    points.append(self.positions(q)[offset:offset + size])
+                    masses.append(other.link.masses)
+                offset += size
+            r = (np.concatenate(points) - tip[:3, 3]) @ tip[:3, :3]     # tip frame
+            m = np.concatenate(masses)
+            axis = 2 if beam.bending == 1 else 1
+            mass = float(m.sum()) if mass is None else mass
+            inertia = float(m @ (np.sum(r * r, axis=1) - r[:, axis] ** 2)) \
+                if inertia is None else inertia
+        rho = float(beam.masses.sum()) / beam.length
+        mu, j = mass / (rho * beam.length), inertia / (rho * beam.length ** 3)
+        beam.modes = [tip_body_mode(lam, mu, j) for lam in tip_body_roots(count, mu, j)]
 
     # -- kinematics ---------------------------------------------------------------------------
     def _motion(self, joint: _Joint, q):

@@ -24,6 +24,8 @@ Name                        System
 ``prismatic_small``         5.2 large arm, small arm with a prismatic joint
 ``rigid_large``             rigid spatial large arm, small arm with a rotated origin
 ``flexible_small``          rigid large arm, small arm with a flexible link
+``clamped_mass``            5.2 with tip-body modes: 2 on link 1 (default tip body: link 2
+                            and SAM), 1 on link 2 (tip mass and inertia given)
 ==========================  ===============================================================
 """
 
@@ -254,6 +256,17 @@ def flexible_small() -> Dict[str, Any]:
     return doc
 
 
+def clamped_mass() -> Dict[str, Any]:
+    """Return 5.2 with ``clamped_mass`` modes, one link with the default tip body."""
+    doc = _macro_micro(True)
+    beam1 = doc['large_arm']['joints'][0]['link']['flexible']
+    beam1.update(modes=2, shape={'clamped_mass': {}})
+    beam2 = doc['large_arm']['joints'][1]['link']['flexible']
+    beam2.update(shape={'clamped_mass': {'tip_mass': 'm3 + m4', 'tip_inertia': 'Jt'}})
+    doc['parameters'].update(Jt=0.9)
+    return doc
+
+
 VARIANTS: Mapping[str, Callable[[], Dict[str, Any]]] = {
     'case51': case51,
     'case52': case52,
@@ -266,6 +279,7 @@ VARIANTS: Mapping[str, Callable[[], Dict[str, Any]]] = {
     'prismatic_flexible': prismatic_flexible,
     'rigid_large': rigid_large,
     'flexible_small': flexible_small,
+    'clamped_mass': clamped_mass,
 }
 
 

@@ -296,8 +296,6 @@ CATALOGUE = [
      'large_arm.joints[0].link.flexible.shape.clamped_mass', 'must be a mapping'),
     ('two_mode_families', FLEX + ('shape',), {'clamped_mass': {}, 'polynomial': [[1], [1]]},
      'large_arm.joints[0].link.flexible.shape', 'give one mode family'),
-    ('clamped_mass_unsupported', FLEX + ('shape',), {'clamped_mass': {'tip_mass': 'a'}},
-     'large_arm.joints[0].link.flexible.shape.clamped_mass', 'is not supported yet'),
     ('strict_inertia_not_bool', ('strict_inertia',), 1, 'strict_inertia',
      'must be true or false'),
 ]
@@ -643,9 +641,7 @@ def test_damping_ratio_scalar_applies_to_every_mode():
     flexible = doc['large_arm']['joints'][0]['link']['flexible']
     flexible['damping_ratio'] = '0*a'
     flexible['shape'] = {'clamped_mass': None}
-    # clamped_mass is refused until its physics lands; parse the link alone.
-    with pytest.raises(DescriptionError, match='not supported yet'):
-        system_from_document(doc)
+    assert system_from_document(doc).large_arm.joints[0].link.shape == ClampedMass()
     arm = arm_from_document(doc['large_arm'], doc['parameters'], 'large_arm')
     beam = arm.joints[0].link
     assert beam.damping_ratio == (0, 0)

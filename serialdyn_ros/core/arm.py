@@ -181,14 +181,17 @@ def mass_matrix(bodies: Sequence[Body], q: Sequence[se.Symbol]) -> se.DenseMatri
 
 def derive_chain(name: str, joints: Sequence[Joint], coordinates: Sequence[str],
                  pre: Optional[Mapping[int, se.DenseMatrix]] = None,
-                 tip: Optional[se.DenseMatrix] = None) -> ArmModel:
+                 tip: Optional[se.DenseMatrix] = None,
+                 tip_loads: Optional[Mapping[str, Tuple[float, float]]] = None) -> ArmModel:
     """
     Derive the model of a serial chain of joints.
 
     ``coordinates`` fixes the coordinate order (joint and mode names); ``pre[i]`` is an
     extra fixed transform inserted before joint i's origin (how the direct route mounts a
-    second chain on the first); ``tip`` is the last link frame -> mount transform.
+    second chain on the first); ``tip`` is the last link frame -> mount transform;
+    ``tip_loads`` maps a ``clamped_mass`` link's name to its ``(mu, j)``.
     """
+    tip_loads = tip_loads or {}
     pre = pre or {}
     sym = {c: symbol(c) for c in coordinates}
     index = {c: k for k, c in enumerate(coordinates)}
@@ -217,7 +220,7 @@ def derive_chain(name: str, joints: Sequence[Joint], coordinates: Sequence[str],
         armature[index[joint.name], index[joint.name]] = joint.armature
         link = joint.link
         if isinstance(link, FlexibleLink):
-            consts = beam_constants(link)
+            consts = beam_constants(link, tip_loads.get(link.name))
             constants.update(consts.values)
             q_f = [sym[m] for m in link.mode_names]
             bodies.append(beam_body(link, frame, q_f, consts))
@@ -244,7 +247,13 @@ def derive_chain(name: str, joints: Sequence[Joint], coordinates: Sequence[str],
                                      for j in joints))
 
 
-def derive_arm(arm: Arm) -> ArmModel:
-    """Derive one arm's own model, in its own base frame."""
+def derive_arm(arm: Arm,
+               tip_loads: Optional[Mapping[str, Tuple[float, float]]] = None) -> ArmModel:
+    """
+    Derive one arm's own model, in its own base frame.
+
+    ``tip_loads`` (from :func:`serialdyn_ros.core.clamped_mass.tip_loads` of the system)
+    chooses the shapes of its ``clamped_mass`` links.
+    """
     return derive_chain(arm.name, arm.joints, arm.coordinate_names,
-                        tip=origin_transform(arm.tip))
+                        tip=origin_transform(arm.tip), tip_loads=tip_loads)

@@ -53,6 +53,7 @@ from typing import List, Optional, Sequence, Tuple
 import symengine as se
 
 from .arm import ArmModel, derive_arm, first_moment, GRAVITY
+from .clamped_mass import tip_loads
 from .description import System
 from .model import SystemModel
 from .symbolic import (block_diagonal, christoffel_from_derivatives, is_zero_matrix,
@@ -373,8 +374,9 @@ def compose_models(system: System, large: ArmModel, small: ArmModel,
 def compose(system: System) -> SystemModel:
     """Derive each arm's own model and compose the coupled model."""
     start = time.perf_counter()
-    large = derive_arm(system.large_arm)
-    small = derive_arm(system.small_arm)
+    loads = tip_loads(system)
+    large = derive_arm(system.large_arm, loads)
+    small = derive_arm(system.small_arm, loads)
     model = compose_models(system, large, small)
     object.__setattr__(model, 'derivation_seconds', time.perf_counter() - start)
     return model

@@ -350,9 +350,6 @@ def refuse_unsupported(system: System) -> None:
             if link.geometric_stiffening:
                 raise DescriptionError(f'{flexible}.geometric_stiffening',
                                        'geometric stiffening is not supported yet')
-            if isinstance(link.shape, ClampedMass):
-                raise DescriptionError(f'{flexible}.shape.clamped_mass',
-                                       'the clamped_mass mode family is not supported yet')
 
 
 def arm_from_document(doc: Mapping[Any, Any], parameters: Mapping[str, float],

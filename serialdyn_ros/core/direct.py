@@ -19,6 +19,7 @@ from __future__ import annotations
 import time
 
 from .arm import derive_arm, derive_chain
+from .clamped_mass import tip_loads
 from .description import System
 from .kinematics import origin_transform
 from .model import SystemModel
@@ -29,12 +30,13 @@ def derive_direct(system: System) -> SystemModel:
     start = time.perf_counter()
     large, small = system.large_arm, system.small_arm
     nL = len(large.coordinate_names)
+    loads = tip_loads(system)
     chain = derive_chain('direct', large.joints + small.joints, system.coordinate_names,
                          pre={len(large.joints): origin_transform(large.tip)},
-                         tip=origin_transform(small.tip))
+                         tip=origin_transform(small.tip), tip_loads=loads)
     elapsed = time.perf_counter() - start
     M = chain.M
-    large_model = derive_arm(large)
+    large_model = derive_arm(large, loads)
     blocks = {'M_L': large_model.M, 'M_LS': M[0:nL, 0:nL] - large_model.M,
               'M_cp': M[0:nL, nL:], 'M_S': M[nL:, nL:]}
     return SystemModel(

@@ -24,17 +24,26 @@ Symbol                 Value                                                   S
 :math:`\int \phi_i''\phi_j'' = b_i^4 \delta_{ij}`, tip value :math:`\pm 2`); the exact zeros and
 ones stay exact, the transcendental numbers become symbols with 17-digit values.
 ``polynomial`` modes :math:`\phi_k = \sum_{n\ge 2} c_{kn} \xi^n` are integrated exactly.
+``clamped_mass`` modes (:mod:`serialdyn_ros.core.clamped_mass`) are the eigenfunctions of a
+cantilever carrying a tip body, for the ratios :math:`(\mu, j)` that
+:func:`serialdyn_ros.core.clamped_mass.tip_loads` gives at the parameters' defaults: the
+shapes are a basis chosen once per derivation (changing a mass at run time keeps them, and
+the model stays an exact Ritz model of the beam; the body's own dynamics always come from
+the links that carry it).  Their mass integrals are not the identity
+(:math:`\int\phi_a\phi_b = -\mu\phi_a(1)\phi_b(1) - j\phi_a'(1)\phi_b'(1)`, a != b) and
+their stiffness integrals are diagonal.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import mpmath
 import symengine as se
 
-from .description import ClampedFree, FlexibleLink, Polynomial
+from . import clamped_mass
+from .description import ClampedFree, ClampedMass, FlexibleLink, Polynomial
 from .expressions import symbol
 
 
@@ -150,10 +159,48 @@ def _polynomial(link: FlexibleLink, shape: Polynomial) -> BeamConstants:
                          tuple(integral), tuple(moment), mass, stiffness, values)
 
 
-def beam_constants(link: FlexibleLink) -> BeamConstants:
-    """Return the symbolic mode constants of a flexible link, with their values."""
+def _float(value) -> se.Basic:
+    return se.Float(mpmath.nstr(value, 25), 53)
+
+
+def _clamped_mass(link: FlexibleLink, tip_load: Optional[Tuple[float, float]]) -> BeamConstants:
+    if tip_load is None:
+        raise ValueError(f'link {link.name!r}: the clamped_mass modes need the tip load '
+                         '(derive the arm through its system: serialdyn_ros.core.'
+                         'clamped_mass.tip_loads)')
+    n = link.modes
+    numbers = clamped_mass.shape_numbers(n, *tip_load)
+    values: Dict[se.Symbol, se.Basic] = {}
+    lists = {key: [_named(values, f'{link.name}_{name}{k + 1}', _float(v))
+                   for k, v in enumerate(numbers[key])]
+             for key, name in (('tip', 'tip'), ('slope', 'slope'), ('integral', 'int'),
+                               ('moment', 'xint'))}
+    mass = se.zeros(n, n)
+    stiffness = se.zeros(n, n)
+    for a in range(n):
+        mass[a, a] = se.Integer(1)
+        stiffness[a, a] = _named(values, f'{link.name}_stiff{a + 1}{a + 1}',
+                                 _float(numbers['stiffness'][a][a]))
+        for b in range(a + 1, n):
+            mass[a, b] = mass[b, a] = _named(values, f'{link.name}_mass{a + 1}{b + 1}',
+                                             _float(numbers['mass'][a][b]))
+    return BeamConstants(tuple(lists['tip']), tuple(lists['slope']),
+                         tuple(se.Integer(0) for _ in range(n)), tuple(lists['integral']),
+                         tuple(lists['moment']), mass, stiffness, values)
+
+
+def beam_constants(link: FlexibleLink,
+                   tip_load: Optional[Tuple[float, float]] = None) -> BeamConstants:
+    """
+    Return the symbolic mode constants of a flexible link, with their values.
+
+    ``tip_load`` is the ``(mu, j)`` of a ``clamped_mass`` link (see
+    :func:`serialdyn_ros.core.clamped_mass.tip_loads`), ignored by the other families.
+    """
     if isinstance(link.shape, ClampedFree):
         return _clamped_free(link)
     if isinstance(link.shape, Polynomial):
         return _polynomial(link, link.shape)
+    if isinstance(link.shape, ClampedMass):
+        return _clamped_mass(link, tip_load)
     raise TypeError(f'unsupported mode shape {link.shape!r}')

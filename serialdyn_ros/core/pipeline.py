@@ -44,10 +44,11 @@ from __future__ import annotations
 from collections import OrderedDict
 import threading
 import time
-from typing import Callable, Dict, Optional
+from typing import Callable, Dict, Mapping, Optional, Tuple
 
 from . import cache, codegen
 from .arm import ArmModel, derive_arm
+from .clamped_mass import tip_loads
 from .compose import compose, compose_models
 from .description import Arm, System
 from .direct import derive_direct
@@ -72,15 +73,22 @@ _ARM_MODELS_LIMIT = 16
 _ARM_LOCK = threading.Lock()
 
 
-def arm_model(arm: Arm) -> ArmModel:
-    """Return the derived model of one arm, reused while the arm's description is unchanged."""
-    key = cache.description_fingerprint(arm)
+def arm_model(arm: Arm, loads: Optional[Mapping[str, Tuple[float, float]]] = None) -> ArmModel:
+    """
+    Return the derived model of one arm, reused while the arm's description is unchanged.
+
+    ``loads`` (the ``(mu, j)`` of its ``clamped_mass`` links, from :func:`tip_loads`) is
+    part of the key.
+    """
+    loads = {link: tuple(v) for link, v in (loads or {}).items()
+             if link in {joint.link.name for joint in arm.joints}}
+    key = cache.description_fingerprint(arm) + repr(sorted(loads.items()))
     with _ARM_LOCK:
         found = _ARM_MODELS.get(key)
         if found is not None:
             _ARM_MODELS.move_to_end(key)
             return found
-    model = derive_arm(arm)
+    model = derive_arm(arm, loads)
     with _ARM_LOCK:
         _ARM_MODELS[key] = model
         while len(_ARM_MODELS) > _ARM_MODELS_LIMIT:
@@ -98,7 +106,9 @@ def derive_with_cache(system: System, method: str = 'composed') -> SystemModel:
     if method != 'composed':
         return derive(system, method)
     start = time.perf_counter()
-    model = compose_models(system, arm_model(system.large_arm), arm_model(system.small_arm))
+    loads = tip_loads(system)
+    model = compose_models(system, arm_model(system.large_arm, loads),
+                           arm_model(system.small_arm, loads))
     object.__setattr__(model, 'derivation_seconds', time.perf_counter() - start)
     return model
 
