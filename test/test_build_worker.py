@@ -152,7 +152,11 @@ def test_a_failure_in_the_child_is_reported_in_one_line():
 
 
 def test_the_child_exits_when_its_parent_dies(tmp_path):
-    """A parent killed with SIGKILL (no clean-up at all) leaves no build running."""
+    """
+    A parent killed with SIGKILL (no clean-up at all) leaves no build running.
+
+    The kill comes while the child is in code generation, a long C++ call holding the GIL.
+    """
     request = tmp_path / 'request.yaml'
     request.write_text(yaml.safe_dump(SLOW))
     script = textwrap.dedent(f"""
@@ -163,6 +167,11 @@ def test_the_child_exits_when_its_parent_dies(tmp_path):
                                          'cache_dir': {str(tmp_path / 'cache')!r},
                                          'fallback_dir': {str(tmp_path / 'fallback')!r}}})
         print(child.pid, flush=True)
+        while True:                      # wait until symengine's long C++ stage runs
+            event = child.events.get(timeout=300)
+            if event.get('stage') == 'generate':
+                break
+        print('generating', flush=True)
         time.sleep(600)
     """)
     env = dict(os.environ)
@@ -172,6 +181,7 @@ def test_the_child_exits_when_its_parent_dies(tmp_path):
                               env=env, text=True)
     try:
         pid = int(parent.stdout.readline())
+        assert parent.stdout.readline().strip() == 'generating'
         assert _alive(pid)
     finally:
         parent.kill()

@@ -26,8 +26,9 @@ Line                                                   Meaning
 
 The request holds the description *document* (already loaded: URDF arms expanded) and its
 ``source`` path, so the child builds the same :class:`~serialdyn_ros.core.description.System`
-and the parent checks that the child's cache key is its own.  The child exits when its
-parent dies (it polls its parent's pid).
+and the parent checks that the child's cache key is its own.  The child dies with its
+parent (``PR_SET_PDEATHSIG``: the kernel kills it when the thread that started it ends, so
+the parent waits for it in that thread).
 """
 
 from __future__ import annotations
@@ -225,8 +226,26 @@ def build_in_child(document: Mapping[Any, Any], source: Optional[str], *, system
 
 
 # -- child side -------------------------------------------------------------------------------
+def _die_with_parent(parent: int) -> None:
+    """
+    Make the kernel kill this process when its parent dies (Linux ``PR_SET_PDEATHSIG``).
+
+    A thread polling the parent's pid is not enough: symengine's long C++ calls hold the
+    GIL, so the thread would not run until the stage ends.
+    """
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)          # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:
+        os._exit(3)                                      # the parent died before prctl
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+
+
 def _watch_parent(parent: int) -> None:
-    """Exit this process when the parent is gone (reparented)."""
+    """Exit this process when the parent is gone (reparented), where prctl is missing."""
     while True:
         if os.getppid() != parent:
             os._exit(3)
@@ -283,8 +302,7 @@ def main() -> int:
         if len(raw) > MAX_REQUEST_BYTES:
             raise BuildError(f'request larger than {MAX_REQUEST_BYTES} bytes')
         request = json.loads(raw.decode('utf-8'))
-        parent = int(request.get('parent_pid') or os.getppid())
-        threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+        _die_with_parent(int(request.get('parent_pid') or os.getppid()))
         if request.get('job') != 'build':
             raise BuildError(f'unknown job {request.get("job")!r}')
         _build(request, emit)
