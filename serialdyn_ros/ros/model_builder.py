@@ -1,0 +1,112 @@
+"""
+Build a node's model off its process: limits first, progress in the log, stoppable.
+
+:func:`build_model_logged` is what ``dynamics_node`` runs at start-up, on ``~/reload`` and
+for a robot description from its topic:
+
+1. :func:`check_limits`: a system with more than ``max_coordinates`` coordinates is
+   refused at once, naming the limit (before anything is derived);
+2. a verified entry of the model cache is loaded (a few milliseconds);
+3. otherwise the model is derived, its C generated and compiled in a child process
+   (:func:`serialdyn_ros.core.build_worker.build_in_child`) while the caller waits in
+   short steps: each stage is logged with its time (and every 30 s while it runs),
+   ``should_stop()`` (a shutdown) kills the child at once and ``timeout`` seconds kill it
+   with a :class:`~serialdyn_ros.core.build_worker.BuildTimeout` naming the parameter.
+
+Without a working C compiler nothing can be handed over from a child, and the model is
+built in this process (with a warning: it then blocks the calling thread).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable, Mapping, Optional
+
+from serialdyn_ros.core import build_worker, pipeline
+from serialdyn_ros.core.description import System
+
+DEFAULT_MAX_COORDINATES = 24
+DEFAULT_STARTUP_TIMEOUT = 600.0
+DEFAULT_RELOAD_TIMEOUT = 300.0
+STAGE_LABELS = {'load': 'checking the model cache', 'derive': 'deriving the equations',
+                'generate': 'generating C', 'compile': 'compiling',
+                'store': 'storing in the model cache'}
+
+
+class LimitError(ValueError):
+    """Report a system beyond a configured limit (the message names the parameter)."""
+
+
+def check_limits(system: System, max_coordinates: int) -> None:
+    """Refuse ``system`` when it has more than ``max_coordinates`` (> 0) coordinates."""
+    names = list(system.coordinate_names)
+    if max_coordinates > 0 and len(names) > max_coordinates:
+        modal = len(system.large_arm.modal_names) + len(system.small_arm.modal_names)
+        raise LimitError(
+            f'{system.name!r} has {len(names)} coordinates ({len(names) - modal} joints, '
+            f'{modal} modal), more than max_coordinates = {max_coordinates}: refused before '
+            'deriving (deriving and compiling grow steeply with the size and can take '
+            'hours); raise max_coordinates to build it anyway')
+
+
+def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir: str,
+                       logger: Any, max_coordinates: int, timeout: float,
+                       timeout_parameter: str, what: str = 'model',
+                       should_stop: Optional[Callable[[], bool]] = None,
+                       on_start: Optional[Callable[[Any], None]] = None):
+    """
+    Return the numeric model of ``system`` (cache hit, or built in a child process).
+
+    ``document`` is the loaded description (URDF arms expanded) of ``system``;
+    ``cache_dir`` '' means no cache; ``timeout`` <= 0 means none, and the timeout message
+    names ``timeout_parameter``.  Raise :class:`LimitError`, :class:`BuildError` (the child
+    failed, timed out or was stopped) or ``DescriptionError``.
+    """
+    check_limits(system, max_coordinates)
+    size = len(system.coordinate_names)
+    if cache_dir:
+        found = pipeline.load_model(system, cache_dir=cache_dir)
+        if found is not None:
+            logger.info(f'{what}: {system.name!r} loaded from the model cache in '
+                        f'{found.build_seconds["load"] * 1e3:.0f} ms')
+            return found
+    start = time.monotonic()
+    limit = f'{timeout_parameter} = {timeout:g} s' if timeout > 0 else 'no time limit'
+    ended = []
+
+    def progress(stage: str, seconds: Optional[float]) -> None:
+        label = STAGE_LABELS.get(stage, stage)
+        if seconds is None:
+            logger.info(f'{what}: {label}...')
+        elif seconds < 0.0:
+            logger.info(f'{what}: still {label} ({-seconds:.0f} s so far, '
+                        f'{time.monotonic() - start:.0f} s in all; {limit})')
+        else:
+            ended.append(f'{stage} {seconds:.2f} s')
+            logger.info(f'{what}: {label}: done in {seconds:.2f} s')
+
+    def started(child: Any) -> None:
+        logger.info(f'{what}: building {system.name!r} ({size} coordinates) in a child '
+                    f'process (pid {child.pid}; {limit}; SIGINT stops it)')
+        if on_start is not None:
+            on_start(child)
+
+    try:
+        model = build_worker.build_in_child(
+            document, system.source, system=system, cache_dir=cache_dir or None,
+            timeout=timeout if timeout > 0 else None, should_stop=should_stop,
+            progress=progress, on_start=started)
+    except build_worker.BuildTimeout:
+        raise build_worker.BuildTimeout(
+            f'building {system.name!r} ({size} coordinates) was stopped after '
+            f'{timeout:g} s ({timeout_parameter}; stages done: {"; ".join(ended) or "none"}); '
+            'the build process was killed') from None
+    except ValueError as error:       # no C compiler: build here, blocking this thread
+        if isinstance(error, LimitError) or 'C compiler' not in str(error):
+            raise
+        logger.warning(f'{what}: {error}; building in this process (it does not answer '
+                       'until the build ends)')
+        return pipeline.build_model(system, cache_dir=cache_dir or None, progress=progress)
+    logger.info(f'{what}: {system.name!r} built in {time.monotonic() - start:.1f} s '
+                f'({"; ".join(ended)}; cache: {model.cache_status})')
+    return model
