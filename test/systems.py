@@ -15,7 +15,9 @@ so that the two derivation routes can be compared symbolically without rounding 
 Name                        System
 ==========================  ===============================================================
 ``case51``                  paper 5.1, mobile manipulator (rigid)
-``case52``                  paper 5.2, macro/micro, flexible links with tip rotation
+``case52``                  paper 5.2, macro/micro, flexible links with tip rotation, without
+                            the config's structural damping (conservative)
+``case52_damped``           5.2 with structural damping and viscous friction on sam_joint2
 ``case52_flat``             paper 5.2 as printed (``tip_rotation: false``)
 ``polynomial``              5.2 with polynomial modes (2 on link 1, a symbolic one on link 2)
 ``two_modes``               5.2 with 2 clamped-free modes per link
@@ -63,10 +65,15 @@ def case51() -> Dict[str, Any]:
     return copy.deepcopy(document('mobile_manipulator'))
 
 
-def _macro_micro(tip_rotation: bool = True) -> Dict[str, Any]:
+def _macro_micro(tip_rotation: bool = True, damped: bool = False) -> Dict[str, Any]:
     doc = copy.deepcopy(document('macro_micro'))
     for joint in doc['large_arm']['joints']:
         joint['link']['flexible']['tip_rotation'] = tip_rotation
+        if not damped:
+            joint['link']['flexible'].pop('damping_ratio', None)
+    if damped:
+        doc['large_arm']['joints'][0]['link']['flexible']['damping_ratio'] = 0.02
+        doc['small_arm']['joints'][1]['friction'] = {'viscous': 0.05}
     return doc
 
 
@@ -78,6 +85,12 @@ def case52(tip_rotation: bool = True) -> Dict[str, Any]:
 def case52_flat() -> Dict[str, Any]:
     """Return paper case 5.2 as printed, without the tip slope rotation."""
     return _macro_micro(False)
+
+
+def case52_damped() -> Dict[str, Any]:
+    """Return 5.2 with structural damping (0.02 on link 1, the config's on link 2) and
+    viscous friction on sam_joint2."""
+    return _macro_micro(True, damped=True)
 
 
 def polynomial() -> Dict[str, Any]:
@@ -271,6 +284,7 @@ VARIANTS: Mapping[str, Callable[[], Dict[str, Any]]] = {
     'case51': case51,
     'case52': case52,
     'case52_flat': case52_flat,
+    'case52_damped': case52_damped,
     'polynomial': polynomial,
     'two_modes': two_modes,
     'bending_z': bending_z,

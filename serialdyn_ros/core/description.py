@@ -337,16 +337,10 @@ def refuse_unsupported(system: System) -> None:
     for arm_key in ('large_arm', 'small_arm'):
         for k, joint in enumerate(getattr(system, arm_key).joints):
             path = f'{arm_key}.joints[{k}]'
-            if joint.viscous_friction != ZERO:
-                raise DescriptionError(f'{path}.friction.viscous',
-                                       'joint friction is not supported yet')
             link = joint.link
             if not isinstance(link, FlexibleLink):
                 continue
             flexible = f'{path}.link.flexible'
-            if any(z != ZERO for z in link.damping_ratio):
-                raise DescriptionError(f'{flexible}.damping_ratio',
-                                       'structural damping is not supported yet')
             if link.geometric_stiffening:
                 raise DescriptionError(f'{flexible}.geometric_stiffening',
                                        'geometric stiffening is not supported yet')

@@ -4,13 +4,14 @@ Simulate the plant: integrate the coupled equations of motion with classical RK4
 .. math::
 
     \frac{d}{dt}\begin{bmatrix} q \\ \dot q \end{bmatrix} =
-    \begin{bmatrix} \dot q \\ M(q)^{-1} \left(B \tau - C(q, \dot q)\,\dot q - K q - G(q)
-    \right) \end{bmatrix}
+    \begin{bmatrix} \dot q \\ M(q)^{-1} \left(B \tau - C(q, \dot q)\,\dot q - D \dot q
+    - K q - G(q) \right) \end{bmatrix}
 
 The efforts :math:`\tau` are held constant over an integration interval (zero-order hold,
 as a real actuator receiving a command stream); the interval is split into equal RK4
-substeps no longer than ``max_step``.  With :math:`\tau = 0` the total energy
-:math:`T + V_g + V_e` is conserved (no damping in the model), which the tests use.
+substeps no longer than ``max_step``.  The total energy :math:`E = T + V_g + V_e` obeys
+:math:`\dot E = \dot q^T (B\tau - D\dot q)` (conserved with :math:`\tau = 0` and no
+damping), which the tests use.
 
 ==================  ==========  ========================================================
 Symbol              Shape       Meaning
