@@ -150,3 +150,18 @@ def test_taylor_prediction_is_third_order(model):
         errors.append(np.max(np.abs(q - fine_q)))
     assert errors[0] < 1e-4
     assert errors[0] / errors[1] > 6.0
+
+
+def test_external_force_enters_like_an_input(model):
+    """A generalized force equal to B tau moves the plant exactly as the efforts tau."""
+    q0, qd0 = _state(model, 31)
+    tau = np.random.default_rng(3).uniform(-1.0, 1.0, len(model.actuated))
+    pushed = Plant(model, q0, qd0, max_step=1e-3)
+    pushed.set_external_force(model.input_matrix() @ tau)
+    pushed.advance(0.05)
+    driven = Plant(model, q0, qd0, max_step=1e-3)
+    driven.set_efforts(tau)
+    driven.advance(0.05)
+    assert_allclose(pushed.q, driven.q, rtol=1e-12, atol=1e-12)
+    pushed.set_external_force(None)
+    assert not np.any(pushed.external)
