@@ -26,6 +26,11 @@ Name                        System
 ``prismatic_small``         5.2 large arm, small arm with a prismatic joint
 ``rigid_large``             rigid spatial large arm, small arm with a rotated origin
 ``flexible_small``          rigid large arm, small arm with a flexible link
+``stiffening``              5.2 with geometric stiffening: 2 clamped-free modes on link 1,
+                            a symbolic polynomial mode on link 2
+``stiffening_z``            ``bending_z`` with geometric stiffening (spatial)
+``stiffening_small``        ``flexible_small`` with a stiffened clamped_mass beam (1 mode) in
+                            the small arm
 ``clamped_mass``            5.2 with tip-body modes: 2 on link 1 (default tip body: link 2
                             and SAM), 1 on link 2 (tip mass and inertia given)
 ==========================  ===============================================================
@@ -280,6 +285,32 @@ def clamped_mass() -> Dict[str, Any]:
     return doc
 
 
+def stiffening() -> Dict[str, Any]:
+    """Return 5.2 with geometric stiffening on both beams (2 + 1 modes, two families)."""
+    doc = polynomial()
+    beam1 = doc['large_arm']['joints'][0]['link']['flexible']
+    beam1.update(modes=2, shape='clamped_free', geometric_stiffening=True)
+    doc['large_arm']['joints'][1]['link']['flexible']['geometric_stiffening'] = True
+    return doc
+
+
+def stiffening_z() -> Dict[str, Any]:
+    """Return :func:`bending_z` with geometric stiffening on both beams."""
+    doc = bending_z()
+    for joint in doc['large_arm']['joints']:
+        joint['link']['flexible']['geometric_stiffening'] = True
+    return doc
+
+
+def stiffening_small() -> Dict[str, Any]:
+    """Return :func:`flexible_small` with a stiffened clamped_mass beam in the small arm."""
+    doc = flexible_small()
+    doc['small_arm']['joints'][1]['link']['flexible'].update(
+        modes=1, geometric_stiffening=True,
+        shape={'clamped_mass': {'tip_mass': 0.3, 'tip_inertia': 0.01}})
+    return doc
+
+
 VARIANTS: Mapping[str, Callable[[], Dict[str, Any]]] = {
     'case51': case51,
     'case52': case52,
@@ -294,6 +325,9 @@ VARIANTS: Mapping[str, Callable[[], Dict[str, Any]]] = {
     'rigid_large': rigid_large,
     'flexible_small': flexible_small,
     'clamped_mass': clamped_mass,
+    'stiffening': stiffening,
+    'stiffening_z': stiffening_z,
+    'stiffening_small': stiffening_small,
 }
 
 

@@ -282,8 +282,6 @@ CATALOGUE = [
      'large_arm.joints[0].link.flexible.damping_ratio', 'must be >= 0'),
     ('stiffening_not_bool', FLEX + ('geometric_stiffening',), 'yes',
      'large_arm.joints[0].link.flexible.geometric_stiffening', 'must be true or false'),
-    ('stiffening_unsupported', FLEX + ('geometric_stiffening',), True,
-     'large_arm.joints[0].link.flexible.geometric_stiffening', 'is not supported yet'),
     ('clamped_mass_unknown_key', FLEX + ('shape',), {'clamped_mass': {'mass': 1}},
      'large_arm.joints[0].link.flexible.shape.clamped_mass', "unknown key 'mass'"),
     ('clamped_mass_negative', FLEX + ('shape',), {'clamped_mass': {'tip_inertia': '-a'}},

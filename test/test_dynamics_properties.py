@@ -26,7 +26,9 @@ Check structural properties of the derived dynamics at seeded random states.
   150 rad/s for 5.2, so h is about 1e-4 s) and the current largest speed (the light small
   arm spins up to ~100 rad/s); the observed drift is ~1e-9.
 
-Cases: paper 5.1 and 5.2 (with and without tip rotation), default backend.
+Cases: paper 5.1 and 5.2 (with and without tip rotation), and 5.2 with geometric stiffening
+(:func:`systems.stiffening`: the foreshortening makes M, C and G depend on products of the
+modal coordinates), default backend (the generated C).
 
 ==================  ========  ====================================================
 Symbol              Shape     Meaning
@@ -46,7 +48,7 @@ from reference_model import ReferenceModel
 import systems
 from systems import assert_same
 
-CASES = ('case51', 'case52', 'case52_flat')
+CASES = ('case51', 'case52', 'case52_flat', 'stiffening')
 STATES = 10
 DIFFERENCES = 1e-7
 DRIFT = 1e-7

@@ -324,26 +324,7 @@ def system_from_document(doc: Mapping[Any, Any], source: Optional[str] = None) -
     system = System(name=name, gravity=gravity, parameters=parameters,
                     large_arm=large_arm, small_arm=small_arm, source=source,
                     strict_inertia=strict, warnings=tuple(registry.warnings))
-    refuse_unsupported(system)
     return system
-
-
-def refuse_unsupported(system: System) -> None:
-    """
-    Refuse description fields whose physics is not implemented yet, naming the field.
-
-    Each check goes when its physics lands, so that no field is ever silently ignored.
-    """
-    for arm_key in ('large_arm', 'small_arm'):
-        for k, joint in enumerate(getattr(system, arm_key).joints):
-            path = f'{arm_key}.joints[{k}]'
-            link = joint.link
-            if not isinstance(link, FlexibleLink):
-                continue
-            flexible = f'{path}.link.flexible'
-            if link.geometric_stiffening:
-                raise DescriptionError(f'{flexible}.geometric_stiffening',
-                                       'geometric stiffening is not supported yet')
 
 
 def arm_from_document(doc: Mapping[Any, Any], parameters: Mapping[str, float],

@@ -866,6 +866,8 @@ def _number_or_text(value: se.Basic) -> Union[float, str]:
 
 
 _CONSTANT_MEANINGS = (
+    (re.compile(r'(.+)_fs_(\w+)$'), "foreshortening integral {k} of {link}: h_ab(xi) = "
+                                   "int_0^xi phi_a' phi_b' (serialdyn_ros.core.foreshortening)"),
     (re.compile(r'(.+)_tip(\d+)$'), 'phi_{k}(1) = psi_{k}(length) of {link} '
                                     "(the paper's she[i])"),
     (re.compile(r'(.+)_slope(\d+)$'), "phi_{k}'(1) = length * psi_{k}'(length) of {link}"),
