@@ -70,24 +70,31 @@ def pinocchio_model(system: System, values: Mapping[str, float] = None):
     model.name = system.name
     parent = 0
     pending = np.eye(4)
+    armature = []
     arms = (system.large_arm, system.small_arm)
     for index, arm in enumerate(arms):
         for joint in arm.joints:
             if isinstance(joint.link, FlexibleLink):
                 raise ValueError(f'{arm.name}.{joint.name}: Pinocchio has no flexible links')
             placement = pending @ _transform(joint.origin, values)
-            pending = np.eye(4)
-            axis = np.array([_value(a, values) for a in joint.axis])
-            se3 = pin.SE3(placement[:3, :3], placement[:3, 3])
-            parent = model.addJoint(parent, _joint_model(pin, joint.type, axis), se3,
-                                    joint.name)
+            if joint.is_fixed:
+                pending = placement          # welded: the body hangs on the last joint
+            else:
+                pending = np.eye(4)
+                axis = np.array([_value(a, values) for a in joint.axis])
+                se3 = pin.SE3(placement[:3, :3], placement[:3, 3])
+                parent = model.addJoint(parent, _joint_model(pin, joint.type, axis), se3,
+                                        joint.name)
+                armature.append(_value(joint.armature, values))
             link = joint.link
             inertia = np.array([[_value(e, values) for e in row]
                                 for row in link.inertia.matrix().tolist()])
             mass = _value(link.mass, values)
             com = np.array([_value(c, values) for c in link.com])
-            model.appendBodyToJoint(parent, pin.Inertia(mass, com, inertia), pin.SE3.Identity())
-        pending = _transform(arm.tip, values)
+            body = pin.SE3(pending[:3, :3], pending[:3, 3])
+            model.appendBodyToJoint(parent, pin.Inertia(mass, com, inertia), body)
+        pending = pending @ _transform(arm.tip, values)
+    model.armature = np.array(armature)
     model.gravity.linear = np.array([_value(g, values) for g in system.gravity])
     return model, model.createData()
 

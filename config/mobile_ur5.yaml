@@ -6,9 +6,9 @@
 # urdf/ur5.urdf (a copy from example-robot-data, see urdf/LICENSE), mounted L3 ahead of
 # the yaw axis: the serial chain from base_link to tool0, six revolute joints.  The
 # fixed joint wrist_3_link -> tool0 is merged into wrist_3_link (tool0 is massless), so
-# the small arm's mount frame is the tool0 frame.  base_link does not move with the
-# UR5's joints and is not part of the small arm: its 4 kg ride on the chassis and are
-# not counted here (add them to m3 and I3z if wanted).
+# the small arm's tip frame is the tool0 frame.  base_link (4 kg) does not move with the
+# UR5's joints but rides on the chassis: it comes in as the small arm's first joint, the
+# fixed joint base_link_fixed (no coordinate), so its mass is part of M.
 #
 # Coordinates (9):
 #   base_x, base_y, base_yaw, shoulder_pan_joint, shoulder_lift_joint, elbow_joint,

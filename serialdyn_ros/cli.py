@@ -3,14 +3,13 @@ Run the ``serialdyn`` command: evaluate, derive, describe and time a coupled sys
 
 .. math::
 
-    M(q)\,\ddot q + C(q, \dot q)\,\dot q + D \dot q + K q + G(q) = B \tau
+    M(q)\,\ddot q + C(q, \dot q)\,\dot q + K q + G(q) = B \tau
 
 ==============================  ==============================================================
 Command                         Output
 ==============================  ==============================================================
-``serialdyn eval SYSTEM``       one JSON object: ``M``, ``C``, ``G``, ``K``, ``D``, ``B``,
-                                ``blocks``, ``generalized_forces``
-                                (:math:`M\ddot q + C\dot q + D\dot q + Kq + G`),
+``serialdyn eval SYSTEM``       one JSON object: ``M``, ``C``, ``G``, ``K``, ``B``, ``blocks``,
+                                ``generalized_forces`` (:math:`M\ddot q + C\dot q + Kq + G`),
                                 energies, the parameters used
 ``serialdyn derive SYSTEM``     closed-form terms (text as the paper prints them, latex,
                                 python or json), see :mod:`serialdyn_ros.core.printing`
@@ -45,7 +44,7 @@ from pathlib import Path
 import platform
 import sys
 import time
-from typing import Dict, List, Mapping, NoReturn, Optional, Sequence
+from typing import Dict, Iterable, List, Mapping, NoReturn, Optional, Sequence
 
 import numpy as np
 
@@ -97,7 +96,15 @@ def embedded_configs() -> Dict[str, Path]:
 
 
 def resolve_system(spec: str) -> Path:
-    """Return the YAML file of ``spec``: a path, or the name of an embedded config."""
+    """
+    Return the YAML file of ``spec``: a path, a URI, or the name of an embedded config.
+
+    Paths and URIs (``package://``, ``file://``) follow the package's one resolver,
+    :func:`~serialdyn_ros.core.sources.resolve_path`.
+    """
+    from .core.sources import resolve_path
+    if '://' in spec:
+        return Path(resolve_path(spec, path='SYSTEM'))
     path = Path(spec)
     if path.exists():
         return path
@@ -111,12 +118,20 @@ def resolve_system(spec: str) -> Path:
                    f'({names})')
 
 
-def load(spec: str):
-    """Load and validate the system ``spec`` (file or embedded name)."""
+def load(spec: str, settings: Optional[Sequence[Sequence[str]]] = None):
+    """
+    Load and validate the system ``spec`` (file or embedded name).
+
+    Its warnings go to stderr, unless ``settings`` (``--set``) are given: then
+    :func:`checked_settings` prints those at the values set.
+    """
     from .core.description import read_document, system_from_document
     path = resolve_system(spec)
     document = read_document(path)
-    return system_from_document(document, source=str(path))
+    system = system_from_document(document, source=str(path))
+    if not settings:
+        print_warnings(system.warnings)
+    return system
 
 
 # -- numbers -----------------------------------------------------------------------------
@@ -210,6 +225,32 @@ def parse_settings(items: Optional[Sequence[Sequence[str]]],
     return values
 
 
+def checked_settings(items: Optional[Sequence[Sequence[str]]], system) -> Dict[str, float]:
+    """
+    Return the ``--set`` overrides after the description's value checks at these values.
+
+    The checks are the loader's (:meth:`~serialdyn_ros.core.schema.System.with_values`):
+    a value that makes a mass negative or an inertia not positive semi-definite is
+    refused naming the field.  With ``items``, the warnings at these values are printed
+    (:func:`load` prints the others).
+    """
+    from .core.description import DescriptionError
+    overrides = parse_settings(items, system.parameters)
+    try:
+        checked = system.with_values(overrides)
+    except DescriptionError as error:
+        raise CliError(f'--set: {error}') from None
+    if items:
+        print_warnings(checked.warnings)     # load() left them to the values set here
+    return overrides
+
+
+def print_warnings(warnings: Iterable[str]) -> None:
+    """Print description warnings to stderr, one line each."""
+    for warning in warnings:
+        print(f'{PROG}: warning: {_one_line(warning)}', file=sys.stderr)
+
+
 def _finite(document: object, where: str = 'result') -> None:
     """Raise :class:`CliError` if any number in ``document`` is not finite."""
     if isinstance(document, dict):
@@ -233,8 +274,8 @@ def command_eval(args: argparse.Namespace) -> int:
     """Evaluate every term at one state and print one JSON object."""
     from .core.evaluate import available_backends
     from .core.pipeline import build_model
-    system = load(args.system)
-    overrides = parse_settings(args.set, system.parameters)
+    system = load(args.system, args.set)
+    overrides = checked_settings(args.set, system)
     gravity = parse_numbers(args.gravity, '--gravity')
     if gravity is not None and len(gravity) != 3:
         raise CliError(f'--gravity: expected 3 values (gx gy gz), got {len(gravity)}')
@@ -256,8 +297,7 @@ def command_eval(args: argparse.Namespace) -> int:
     M, G = model.mass_and_gravity(q)
     C = model.coriolis_matrix(q, qd)
     K = model.stiffness_matrix()
-    D = model.damping_matrix()
-    forces = M @ qdd + C @ qd + D @ qd + K @ q + G
+    forces = M @ qdd + C @ qd + K @ q + G
     kinetic, gravity_potential, elastic_potential = model.energies(q, qd)
     blocks = model.blocks(q)
     document = {
@@ -271,7 +311,7 @@ def command_eval(args: argparse.Namespace) -> int:
         'gravity': _matrix(model.gravity),
         'parameters': {k: float(v) for k, v in sorted(model.values.items())},
         'M': _matrix(M), 'C': _matrix(C), 'G': _matrix(G), 'K': _matrix(K),
-        'D': _matrix(D), 'B': _matrix(model.input_matrix()),
+        'B': _matrix(model.input_matrix()),
         'blocks': {name: _matrix(blocks[name]) for name in ('M_L', 'M_LS', 'M_cp', 'M_S')},
         'generalized_forces': _matrix(forces),
         'kinetic_energy': kinetic,
@@ -289,8 +329,8 @@ def command_modes(args: argparse.Namespace) -> int:
     """Print the natural frequencies and mode shapes at a configuration."""
     from .core.natural_modes import natural_modes
     from .core.pipeline import build_model
-    system = load(args.system)
-    overrides = parse_settings(args.set, system.parameters)
+    system = load(args.system, args.set)
+    overrides = checked_settings(args.set, system)
     gravity = parse_numbers(args.gravity, '--gravity')
     if gravity is not None and len(gravity) != 3:
         raise CliError(f'--gravity: expected 3 values (gx gy gz), got {len(gravity)}')
@@ -512,7 +552,7 @@ def command_plot(args: argparse.Namespace) -> int:
         plotting.require_matplotlib()
     except plotting.PlottingUnavailable as error:
         raise CliError(str(error)) from None
-    system = load(args.system)
+    system = load(args.system, args.set if args.what == 'inertia' else None)
     output = _plot_output(args, system.name)
     if args.what == 'tracking':
         for option, given in (('--q', args.q), ('--set', args.set)):
@@ -540,7 +580,7 @@ def command_plot(args: argparse.Namespace) -> int:
             raise CliError('--input: applies to --what tracking only')
         from .core.evaluate import available_backends
         from .core.pipeline import build_model
-        overrides = parse_settings(args.set, system.parameters)
+        overrides = checked_settings(args.set, system)
         q = state_vector(args.q, '--q', system.coordinate_names)
         # no cache here: the fastest JIT beats compiling C for one evaluation
         backend = next((b for b in available_backends() if b != 'c'), 'auto')
@@ -620,12 +660,12 @@ def _add_method(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser of the ``serialdyn`` command."""
     parser = _Parser(prog=PROG, description='Coupled dynamics of a small arm on a large arm: '
-                                            'M qdd + C qd + D qd + K q + G = B tau.')
+                                            'M qdd + C qd + K q + G = B tau.')
     commands = parser.add_subparsers(dest='command', metavar='COMMAND', parser_class=_Parser)
     commands.required = True
     cache_default = os.environ.get('SERIALDYN_CACHE_DIR') or None
 
-    p = commands.add_parser('eval', help='evaluate M, C, G, K, D, B and the forces at a state '
+    p = commands.add_parser('eval', help='evaluate M, C, G, K, B and the forces at a state '
                                          '(JSON)')
     _add_system(p)
     p.add_argument('--q', nargs='+', metavar='V', required=True,

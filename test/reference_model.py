@@ -15,19 +15,19 @@ The whole system is a cloud of weighted material points :math:`r_p(q)`:
   affine motion :math:`r = o + R s` (even a non-orthonormal :math:`R`) is exact;
 * a beam of length :math:`\ell` is sampled at Gauss-Legendre nodes :math:`x_i` with masses
   :math:`\rho A\,w_i`, at :math:`r = W\,(x_i, u(x_i), 0)` (or :math:`(x_i, 0, u(x_i))` for
-  bending along z), :math:`u(x) = \sum_k \psi_k(x) q_{fk}`; with ``geometric_stiffening``
-  the axial coordinate is :math:`x_i - \tfrac12\int_0^{x_i} (u')^2 dx` (its own
-  Gauss-Legendre sum per point), and so is the tip frame's.
+  bending along z), :math:`u(x) = \sum_k \psi_k(x) q_{fk}`.
 
 .. math::
 
-    M = \sum_p m_p J_p^T J_p,\quad J_p = \partial r_p/\partial q \text{ (complex step)},\qquad
+    M = \sum_p m_p J_p^T J_p + \mathrm{diag}(\text{armature}),\quad
+    J_p = \partial r_p/\partial q \text{ (complex step)},\qquad
     V_g = -g\cdot\sum_p m_p r_p,\qquad
     V_e = \tfrac12 \sum_{beams} EI \int_0^\ell (u'')^2\,dx
 
 Frames follow the specification: :math:`W_i = W_{i-1} E_{i-1} A_i`, :math:`A_i` = URDF origin
 (:math:`R = R_z R_y R_x`) then the joint motion (Rodrigues for revolute, a translation for
-prismatic), and the beam tip frame :math:`E = T + \sum_k q_{fk} V_k` with rotation block
+prismatic, none for fixed), and the beam tip frame :math:`E = T + \sum_k q_{fk} V_k` with
+rotation block
 :math:`\mathbf 1 + [\theta]_\times`, :math:`\theta = \psi'(\ell) q_f\,e_z` (bending y) or
 :math:`-\psi'(\ell) q_f\,e_y` (bending z).  Clamped-free modes come from the closed form with
 the roots of :math:`\cos b\cosh b = -1` found by bisection here; ``clamped_mass`` modes from
@@ -252,17 +252,17 @@ class _Beam:
     nodes: np.ndarray           # x_i on [0, length]
     masses: np.ndarray          # rho A w_i
     tip_body: Optional[tuple] = None    # (modes, mass or None, inertia or None)
-    stiffening: bool = False            # foreshortening of the points along the beam
 
 
 @dataclass
 class _Joint:
     name: str
     kind: str
-    axis: np.ndarray
+    axis: Optional[np.ndarray]  # None: fixed
     origin: np.ndarray          # 4x4
-    row: int
+    row: Optional[int]          # None: fixed (no coordinate)
     link: object                # _Rigid, _Beam or None (massless)
+    armature: float = 0.0
 
 
 class ReferenceModel:
@@ -284,10 +284,11 @@ class ReferenceModel:
         # The small arm's base frame is the large arm's mount frame.
         small[0].origin = large_tip @ small[0].origin
         self.joints = large + small
-        self.actuated = tuple(j.name for j in self.joints)
         for position, joint in enumerate(self.joints):
             if isinstance(joint.link, _Beam) and joint.link.tip_body is not None:
                 self._tip_body_modes(joint, position)
+        self.moving = [j for j in self.joints if j.kind != 'fixed']
+        self.actuated = tuple(j.name for j in self.moving)
 
     # -- description -> numbers -------------------------------------------------------------
     def _num(self, expr) -> float:
@@ -299,7 +300,8 @@ class ReferenceModel:
         return transform(rotation_rpy(*rpy), xyz)
 
     def _joint(self, joint) -> _Joint:
-        axis = np.array([self._num(a) for a in joint.axis])
+        fixed = joint.type == 'fixed'
+        axis = None if fixed else np.array([self._num(a) for a in joint.axis])
         link = joint.link
         if isinstance(link, FlexibleLink):
             body = self._beam(link)
@@ -310,7 +312,8 @@ class ReferenceModel:
             com = np.array([self._num(c) for c in link.com])
             body = _Rigid(*equivalent_points(mass, com, inertia)) if mass > 0 else None
         return _Joint(joint.name, joint.type, axis, self._origin(joint.origin),
-                      self.row[joint.name], body)
+                      None if fixed else self.row[joint.name], body,
+                      0.0 if fixed else self._num(joint.armature))
 
     def _inertia(self, inertia, r: int, c: int) -> float:
         axes = 'xyz'
@@ -336,8 +339,7 @@ class ReferenceModel:
                      bending=1 if link.bending == 'y' else 2,
                      tip_rotation=link.tip_rotation, modes=modes,
                      rows=[self.row[n] for n in link.mode_names], nodes=x,
-                     masses=self._num(link.mass_per_length) * w, tip_body=tip_body,
-                     stiffening=link.geometric_stiffening)
+                     masses=self._num(link.mass_per_length) * w, tip_body=tip_body)
 
     def _tip_body_modes(self, joint: _Joint, position: int) -> None:
         """Set a tip-body beam's modes; the default body is the points beyond its tip."""
@@ -366,31 +368,16 @@ class ReferenceModel:
 
     # -- kinematics ---------------------------------------------------------------------------
     def _motion(self, joint: _Joint, q):
+        if joint.kind == 'fixed':
+            return np.eye(4)
         if joint.kind == 'revolute':
             return transform(rodrigues(joint.axis, q), np.zeros(3))
         return transform(np.eye(3), joint.axis * q)
 
-    def shortening(self, beam: _Beam, q, x: np.ndarray):
-        """
-        Return the foreshortening ``1/2 int_0^x (w')^2`` at the points ``x`` (0 if linear).
-
-        Each point's integral is a Gauss-Legendre sum of its own on ``[0, x]``.
-        """
-        if not beam.stiffening:
-            return np.zeros(len(x))
-        t, w = gauss_legendre(self.nodes)
-        out = []
-        for end in x:
-            s = t * end / beam.length
-            slope = sum(m.slope(s) / beam.length * q[r] for m, r in zip(beam.modes, beam.rows))
-            out.append(0.5 * np.sum(w * end * slope * slope))
-        return np.array(out)
-
     def _tip(self, beam: _Beam, q) -> np.ndarray:
         xi1 = np.array([1.0])
         deflection = sum(m.value(xi1)[0] * q[r] for m, r in zip(beam.modes, beam.rows))
-        back = self.shortening(beam, q, np.array([beam.length]))[0]
-        translation = [beam.length - back + 0 * deflection, 0 * deflection, 0 * deflection]
+        translation = [beam.length + 0 * deflection, 0 * deflection, 0 * deflection]
         translation[beam.bending] = deflection
         theta = [0 * deflection] * 3
         if beam.tip_rotation:
@@ -406,7 +393,8 @@ class ReferenceModel:
         frame = np.eye(4, dtype=q.dtype)
         frames = []
         for joint in self.joints:
-            frame = frame @ joint.origin @ self._motion(joint, q[joint.row])
+            frame = frame @ joint.origin @ self._motion(
+                joint, None if joint.row is None else q[joint.row])
             frames.append(frame)
             if isinstance(joint.link, _Beam):
                 frame = frame @ self._tip(joint.link, q)
@@ -426,7 +414,7 @@ class ReferenceModel:
                 xi = link.nodes / link.length
                 u = sum(m.value(xi) * q[r] for m, r in zip(link.modes, link.rows))
                 local = np.zeros((len(xi), 3), dtype=np.result_type(q.dtype, float))
-                local[:, 0] = link.nodes - self.shortening(link, q, link.nodes)
+                local[:, 0] = link.nodes
                 local[:, link.bending] = u
             out.append(local @ frame[:3, :3].T + frame[:3, 3])
         return np.concatenate(out)
@@ -453,14 +441,18 @@ class ReferenceModel:
 
     # -- dynamics ---------------------------------------------------------------------------
     def mass_matrix(self, q) -> np.ndarray:
-        """Return ``M = sum_p m_p J_p^T J_p``."""
+        """Return ``M = sum_p m_p J_p^T J_p`` plus the armatures on their coordinates."""
         jac = self.jacobians(q)
-        return np.einsum('p,pik,pij->kj', self.masses, jac, jac)
+        M = np.einsum('p,pik,pij->kj', self.masses, jac, jac)
+        for joint in self.moving:
+            M[joint.row, joint.row] += joint.armature
+        return M
 
     def kinetic_energy(self, q, qd) -> float:
         """Return ``1/2 sum_p m_p |r_p dot|^2``."""
         v = self.velocities(q, qd)
-        return 0.5 * float(np.einsum('p,pi,pi->', self.masses, v, v))
+        rotors = sum(j.armature * qd[j.row] ** 2 for j in self.moving)
+        return 0.5 * (float(np.einsum('p,pi,pi->', self.masses, v, v)) + rotors)
 
     def gravity_potential(self, q) -> float:
         """Return ``-g . sum_p m_p r_p`` (real ``q``) or its complex extension."""
@@ -512,8 +504,8 @@ class ReferenceModel:
         A motor displaces its joint coordinate; on a beam it turns the beam root, whose
         angle also includes the root slopes ``psi_k'(0) q_fk`` (zero for clamped modes).
         """
-        B = np.zeros((self.size, len(self.joints)))
-        for col, joint in enumerate(self.joints):
+        B = np.zeros((self.size, len(self.moving)))
+        for col, joint in enumerate(self.moving):
             B[joint.row, col] = 1.0
             beam = joint.link
             if isinstance(beam, _Beam) and joint.kind == 'revolute':

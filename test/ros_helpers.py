@@ -106,14 +106,14 @@ class Process:
     """Run an installed executable with its output in a log file."""
 
     def __init__(self, path: Path, args: Sequence[str], env: Dict[str, str],
-                 log_dir: Path) -> None:
-        """Start ``path args`` (stdout and stderr to ``<log_dir>/<name>-<n>.log``)."""
+                 log_dir: Path, cwd: Optional[Path] = None) -> None:
+        """Start ``path args`` in ``cwd`` (output to ``<log_dir>/<name>-<n>.log``)."""
         log_dir.mkdir(parents=True, exist_ok=True)
         count = len(list(log_dir.glob(f'{path.name}-*.log')))
         self.log = log_dir / f'{path.name}-{count}.log'
         with open(self.log, 'w') as out:
             self.popen = subprocess.Popen([str(path), *args], stdout=out,
-                                          stderr=subprocess.STDOUT, env=env)
+                                          stderr=subprocess.STDOUT, env=env, cwd=cwd)
 
     def output(self) -> str:
         """Return what the process printed so far."""

@@ -15,9 +15,7 @@ so that the two derivation routes can be compared symbolically without rounding 
 Name                        System
 ==========================  ===============================================================
 ``case51``                  paper 5.1, mobile manipulator (rigid)
-``case52``                  paper 5.2, macro/micro, flexible links with tip rotation, without
-                            the config's structural damping (conservative)
-``case52_damped``           5.2 with structural damping and viscous friction on sam_joint2
+``case52``                  paper 5.2, macro/micro, flexible links with tip rotation
 ``case52_flat``             paper 5.2 as printed (``tip_rotation: false``)
 ``polynomial``              5.2 with polynomial modes (2 on link 1, a symbolic one on link 2)
 ``two_modes``               5.2 with 2 clamped-free modes per link
@@ -26,13 +24,12 @@ Name                        System
 ``prismatic_small``         5.2 large arm, small arm with a prismatic joint
 ``rigid_large``             rigid spatial large arm, small arm with a rotated origin
 ``flexible_small``          rigid large arm, small arm with a flexible link
-``stiffening``              5.2 with geometric stiffening: 2 clamped-free modes on link 1,
-                            a symbolic polynomial mode on link 2
-``stiffening_z``            ``bending_z`` with geometric stiffening (spatial)
-``stiffening_small``        ``flexible_small`` with a stiffened clamped_mass beam (1 mode) in
-                            the small arm
 ``clamped_mass``            5.2 with tip-body modes: 2 on link 1 (default tip body: link 2
                             and SAM), 1 on link 2 (tip mass and inertia given)
+``fixed_joints``            rigid_large with fixed joints (a payload mid-chain, a massive
+                            small-arm base on the mount, a tool) and joint armatures
+``fixed_flexible``          5.2 with a massive small-arm base fixed to the flexible tip,
+                            a welded tool and armatures
 ==========================  ===============================================================
 """
 
@@ -70,15 +67,10 @@ def case51() -> Dict[str, Any]:
     return copy.deepcopy(document('mobile_manipulator'))
 
 
-def _macro_micro(tip_rotation: bool = True, damped: bool = False) -> Dict[str, Any]:
+def _macro_micro(tip_rotation: bool = True) -> Dict[str, Any]:
     doc = copy.deepcopy(document('macro_micro'))
     for joint in doc['large_arm']['joints']:
         joint['link']['flexible']['tip_rotation'] = tip_rotation
-        if not damped:
-            joint['link']['flexible'].pop('damping_ratio', None)
-    if damped:
-        doc['large_arm']['joints'][0]['link']['flexible']['damping_ratio'] = 0.02
-        doc['small_arm']['joints'][1]['friction'] = {'viscous': 0.05}
     return doc
 
 
@@ -90,12 +82,6 @@ def case52(tip_rotation: bool = True) -> Dict[str, Any]:
 def case52_flat() -> Dict[str, Any]:
     """Return paper case 5.2 as printed, without the tip slope rotation."""
     return _macro_micro(False)
-
-
-def case52_damped() -> Dict[str, Any]:
-    """Return 5.2 with structural damping (0.02 on link 1, the config's on link 2) and
-    viscous friction on sam_joint2."""
-    return _macro_micro(True, damped=True)
 
 
 def polynomial() -> Dict[str, Any]:
@@ -285,29 +271,52 @@ def clamped_mass() -> Dict[str, Any]:
     return doc
 
 
-def stiffening() -> Dict[str, Any]:
-    """Return 5.2 with geometric stiffening on both beams (2 + 1 modes, two families)."""
-    doc = polynomial()
-    beam1 = doc['large_arm']['joints'][0]['link']['flexible']
-    beam1.update(modes=2, shape='clamped_free', geometric_stiffening=True)
-    doc['large_arm']['joints'][1]['link']['flexible']['geometric_stiffening'] = True
+def fixed_joints() -> Dict[str, Any]:
+    """
+    Return :func:`rigid_large` with fixed joints and armatures.
+
+    A payload welded to link1 (between j1 and j2, so j2's origin is then taken from the
+    payload frame), a massive base welded to the mount as the small arm's first joint,
+    a tool welded after link4, and an armature on j1 (a parameter) and j4.
+    """
+    doc = yaml.safe_load(RIGID_LARGE)
+    doc['parameters'].update(J1=0.3, mp=0.9)
+    large = doc['large_arm']['joints']
+    large[0]['armature'] = 'J1'
+    j2 = large[1]
+    payload = {'name': 'payload_weld', 'type': 'fixed',
+               'origin': {'xyz': [0.25, 0, 0.1], 'rpy': [0, 0.2, 0]},
+               'link': {'name': 'payload', 'mass': 'mp', 'com': [0.01, 0.02, -0.03],
+                        'inertia': {'ixx': 0.004, 'iyy': 0.005, 'izz': 0.006, 'ixy': 0.001}}}
+    j2['origin'] = {'xyz': [0.25, 0, 0.1], 'rpy': [0.3, -0.4, 0.1]}
+    large.insert(1, payload)
+    small = doc['small_arm']['joints']
+    small.insert(0, {'name': 'small_base_weld', 'type': 'fixed',
+                     'origin': {'xyz': [0, 0, 0.05], 'rpy': [0, 0, 0.5]},
+                     'link': {'name': 'small_base', 'mass': 2.0, 'com': [0, 0.01, 0.02],
+                              'inertia': {'ixx': 0.01, 'iyy': 0.01, 'izz': 0.015}}})
+    small[-1]['armature'] = 0.05
+    small.append({'name': 'tool_weld', 'type': 'fixed',
+                  'origin': {'xyz': [0.15, 0, 0], 'rpy': [0, 'pi/2', 0]},
+                  'link': {'name': 'tool', 'mass': 0.3, 'com': [0, 0, 0.04],
+                           'inertia': {'ixx': 0.0004, 'iyy': 0.0004, 'izz': 0.0002}}})
     return doc
 
 
-def stiffening_z() -> Dict[str, Any]:
-    """Return :func:`bending_z` with geometric stiffening on both beams."""
-    doc = bending_z()
-    for joint in doc['large_arm']['joints']:
-        joint['link']['flexible']['geometric_stiffening'] = True
-    return doc
-
-
-def stiffening_small() -> Dict[str, Any]:
-    """Return :func:`flexible_small` with a stiffened clamped_mass beam in the small arm."""
-    doc = flexible_small()
-    doc['small_arm']['joints'][1]['link']['flexible'].update(
-        modes=1, geometric_stiffening=True,
-        shape={'clamped_mass': {'tip_mass': 0.3, 'tip_inertia': 0.01}})
+def fixed_flexible() -> Dict[str, Any]:
+    """Return 5.2 with a massive small-arm base fixed to the flexible tip, and armatures."""
+    doc = _macro_micro(True)
+    doc['parameters']['Jm'] = 0.02
+    doc['large_arm']['joints'][1]['armature'] = 'Jm'
+    small = doc['small_arm']['joints']
+    small[0]['armature'] = 0.01
+    small.insert(0, {'name': 'sam_base_weld', 'type': 'fixed',
+                     'origin': {'xyz': [0.05, 0.02, 0]},
+                     'link': {'name': 'sam_base', 'mass': 1.5, 'com': [0.01, 0, 0],
+                              'inertia': {'ixx': 0.002, 'iyy': 0.0025, 'izz': 0.004}}})
+    small.append({'name': 'sam_tool_weld', 'type': 'fixed', 'origin': {'xyz': ['l4', 0, 0]},
+                  'link': {'name': 'sam_tool', 'mass': 0.2, 'com': [0.02, 0, 0],
+                           'inertia': {'ixx': 0.00005, 'iyy': 0.00006, 'izz': 0.0001}}})
     return doc
 
 
@@ -315,7 +324,6 @@ VARIANTS: Mapping[str, Callable[[], Dict[str, Any]]] = {
     'case51': case51,
     'case52': case52,
     'case52_flat': case52_flat,
-    'case52_damped': case52_damped,
     'polynomial': polynomial,
     'two_modes': two_modes,
     'bending_z': bending_z,
@@ -325,9 +333,8 @@ VARIANTS: Mapping[str, Callable[[], Dict[str, Any]]] = {
     'rigid_large': rigid_large,
     'flexible_small': flexible_small,
     'clamped_mass': clamped_mass,
-    'stiffening': stiffening,
-    'stiffening_z': stiffening_z,
-    'stiffening_small': stiffening_small,
+    'fixed_joints': fixed_joints,
+    'fixed_flexible': fixed_flexible,
 }
 
 

@@ -21,6 +21,7 @@ from numpy.testing import assert_allclose
 import pytest
 import sympy
 from sympy.parsing.sympy_parser import parse_expr
+import yaml
 
 from serialdyn_ros import cli
 from serialdyn_ros.core import printing
@@ -281,6 +282,52 @@ def test_errors_exit_with_2_and_one_line(capsys, tmp_path, argv, expected):
     assert err.startswith('serialdyn: error: ')
     for text in expected:
         assert text in err
+
+
+# -- planar inertias and run-time values ------------------------------------------------------
+
+def _planar(tmp_path, strict=False):
+    """Return case 5.1 with the spec's planar chassis inertia ({izz: I3z} only)."""
+    text = (CONFIG / 'mobile_manipulator.yaml').read_text()
+    doc = yaml.safe_load(text)
+    chassis = doc['large_arm']['joints'][2]['link']
+    chassis['inertia'] = {'ixx': 0, 'iyy': 0, 'izz': 'I3z'}
+    if strict:
+        doc['strict_inertia'] = True
+    path = tmp_path / ('strict.yaml' if strict else 'planar.yaml')
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def test_planar_inertia_loads_with_one_warning_line(capsys, tmp_path):
+    """The spec's chassis loads: one warning line naming the field, then the result."""
+    status, out, err = run(capsys, 'eval', _planar(tmp_path), *Q6, '--no-cache')
+    assert status == 0, err
+    assert json.loads(out)['M']
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith('serialdyn: warning: large_arm.joints[2].link.inertia: ')
+    assert 'triangle inequality' in lines[0]
+    # --set: the warning at the values set, still once
+    status, out, err = run(capsys, 'eval', _planar(tmp_path), *Q6, '--no-cache',
+                           '--set', 'I3z=2.5')
+    assert status == 0 and len(err.splitlines()) == 1, err
+    assert 'principal moments are 0, 0, 2.5 with I3z = 2.5' in err
+
+
+def test_strict_inertia_and_bad_values_are_refused(capsys, tmp_path):
+    """strict_inertia refuses the planar chassis; --set values are checked like the file."""
+    status, out, err = run(capsys, 'info', _planar(tmp_path, strict=True))
+    assert status == 2 and out == '' and err.count('\n') == 1, err
+    assert 'large_arm.joints[2].link.inertia' in err and 'strict_inertia' in err
+    for setting, words in (('I3z=-1', ['--set', 'large_arm.joints[2].link.inertia',
+                                       'positive semi-definite', 'I3z = -1']),
+                           ('m5=-2', ['--set', 'small_arm.joints[1].link.mass', '>= 0',
+                                      'm5 = -2'])):
+        status, out, err = run(capsys, 'eval', MOBILE, *Q6, '--no-cache', '--set', setting)
+        assert status == 2 and out == '' and err.count('\n') == 1, err
+        for word in words:
+            assert word in err, (word, err)
 
 
 # -- derive -------------------------------------------------------------------------------

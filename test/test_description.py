@@ -274,14 +274,20 @@ CATALOGUE = [
      'small_arm.joints[1].friction', "unknown key 'coulomb' (allowed: viscous)"),
     ('friction_negative', S1 + ('friction',), {'viscous': -0.3},
      'small_arm.joints[1].friction.viscous', 'must be >= 0'),
+    ('friction_unsupported', S1 + ('friction',), {'viscous': 0.3},
+     'small_arm.joints[1].friction.viscous', 'joint friction is not supported yet'),
     ('damping_wrong_count', FLEX + ('damping_ratio',), [0.01],
      'large_arm.joints[0].link.flexible.damping_ratio', 'a list of 2 scalar(s), one per mode'),
     ('damping_negative', FLEX + ('damping_ratio',), [0.01, '-a'],
      'large_arm.joints[0].link.flexible.damping_ratio[1]', 'must be >= 0'),
     ('damping_negative_scalar', FLEX + ('damping_ratio',), -0.01,
      'large_arm.joints[0].link.flexible.damping_ratio', 'must be >= 0'),
+    ('damping_unsupported', FLEX + ('damping_ratio',), 0.02,
+     'large_arm.joints[0].link.flexible.damping_ratio', 'damping is not supported yet'),
     ('stiffening_not_bool', FLEX + ('geometric_stiffening',), 'yes',
      'large_arm.joints[0].link.flexible.geometric_stiffening', 'must be true or false'),
+    ('stiffening_unsupported', FLEX + ('geometric_stiffening',), True,
+     'large_arm.joints[0].link.flexible.geometric_stiffening', 'is not supported yet'),
     ('clamped_mass_unknown_key', FLEX + ('shape',), {'clamped_mass': {'mass': 1}},
      'large_arm.joints[0].link.flexible.shape.clamped_mass', "unknown key 'mass'"),
     ('clamped_mass_negative', FLEX + ('shape',), {'clamped_mass': {'tip_inertia': '-a'}},
@@ -602,8 +608,8 @@ def test_new_fields_are_parsed():
     doc['large_arm']['joints'][0]['link']['flexible']['damping_ratio'] = [0, '0*a']
     doc['small_arm']['joints'].insert(0, {
         'name': 'tool-weld', 'type': 'fixed', 'origin': {'xyz': [0, 0, 'a']},
-        'link': {'name': 'adapter', 'mass': 0.5, 'inertia': {'ixx': 1e-3, 'iyy': 1e-3,
-                                                           'izz': 1e-3}}})
+        'link': {'name': 'adapter', 'mass': 0.5,
+                 'inertia': {'ixx': 1e-3, 'iyy': 1e-3, 'izz': 1e-3}}})
     system = system_from_document(doc)
     small = system.small_arm
     weld = small.joints[0]

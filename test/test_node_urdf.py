@@ -17,7 +17,8 @@ from typing import Any, Dict, Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 import pytest
-from rcl_interfaces.srv import GetParameters
+from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
@@ -127,7 +128,8 @@ def ros():
     client.close()
 
 
-def _start(installed_prefix, work: Path, name: str, params: Dict[str, Any]) -> Process:
+def _start(installed_prefix, work: Path, name: str, params: Dict[str, Any],
+           cwd: Optional[Path] = None) -> Process:
     """Start dynamics_node as ``name`` with ``params`` (the module's cache, KP, KD)."""
     params = dict({'cache_dir': str(work / 'cache'), 'kp': KP, 'kd': KD}, **params)
     params_file = work / f'{name}.params.yaml'
@@ -135,7 +137,7 @@ def _start(installed_prefix, work: Path, name: str, params: Dict[str, Any]) -> P
     env = ros_helpers.node_env(installed_prefix, work / 'xdg')
     return Process(ros_helpers.executable(installed_prefix, 'dynamics_node'),
                    ['--ros-args', '--params-file', str(params_file), '-r', f'__node:={name}'],
-                   env, work / 'logs')
+                   env, work / 'logs', cwd=cwd)
 
 
 def _wait_service(ros: RosClient, process: Process, name: str) -> None:
@@ -199,6 +201,41 @@ def test_node_takes_the_small_arm_from_urdf_xml(installed_prefix, work, ros, exp
         assert doc['coordinates'] == list(expected.coordinates)
         assert doc['model']['cache_status'] == 'hit'      # the same description as the file
         _check_efforts(ros, 'xml_node', expected, seed=61)
+    finally:
+        assert process.stop(signal.SIGINT) == 0, process.output()
+
+
+def _set_value(ros: RosClient, name: str, parameter: str, value: float):
+    """Set a double parameter of node ``name``; return the SetParametersResult."""
+    request = SetParameters.Request(parameters=[ParameterMsg(
+        name=parameter, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                             double_value=value))])
+    return ros.call(SetParameters, f'/{name}/set_parameters', request).results[0]
+
+
+@pytest.mark.integration
+def test_file_relative_urdf_from_another_directory(installed_prefix, work, ros, expected,
+                                                   tmp_path):
+    """
+    package://.../mobile_ur5.yaml (urdf: urdf/ur5.urdf, relative to the file) in an empty cwd.
+
+    The node starts, and run-time values are checked on the loaded description (no file
+    is read again): a good one applies, a bad one is refused naming the field and value.
+    """
+    name = 'relative_node'
+    process = _start(installed_prefix, work, name,
+                     {'system_file': 'package://serialdyn_ros/config/mobile_ur5.yaml'},
+                     cwd=tmp_path)
+    try:
+        _wait_service(ros, process, name)
+        _check_efforts(ros, name, expected, seed=66)
+        result = _set_value(ros, name, 'values.m3', 70.0)
+        assert result.successful, result.reason
+        result = _set_value(ros, name, 'values.I3z', -1.0)
+        assert not result.successful
+        assert 'large_arm.joints[2].link.inertia' in result.reason, result.reason
+        assert 'I3z = -1' in result.reason, result.reason
+        assert 'cannot read' not in process.output(), process.output()
     finally:
         assert process.stop(signal.SIGINT) == 0, process.output()
 
@@ -305,3 +342,26 @@ def test_robot_description_after_the_start_updates_and_errors(installed_prefix, 
         if publisher is not None:
             ros.node.destroy_publisher(publisher)
         assert process.stop(signal.SIGINT) == 0, process.output()
+
+
+def test_value_check_reads_no_file(tmp_path, monkeypatch):
+    """
+    The node's value check (System.with_values) works from any cwd and reads nothing.
+
+    mobile_ur5.yaml names its URDF relative to the file; a re-validation of the document
+    without its source used to resolve it against the working directory.
+    """
+    import builtins
+    monkeypatch.chdir(tmp_path)
+    _, system = load_description('package://serialdyn_ros/config/mobile_ur5.yaml')
+    assert system.small_arm.joints[0].link.name == 'base_link'   # the 4 kg base, fixed
+
+    def refuse(*args, **kwargs):
+        raise AssertionError(f'a file was read: {args}')
+
+    monkeypatch.setattr(builtins, 'open', refuse)
+    checked = system.with_values({'m3': 70.0, 'L3': 0.5})
+    assert checked.parameters['m3'] == 70.0 and checked.small_arm == system.small_arm
+    with pytest.raises(DescriptionError, match=r'large_arm\.joints\[2\]\.link\.inertia: '
+                                               r'must be positive semi-definite.* I3z = -1'):
+        system.with_values({'I3z': -1.0})

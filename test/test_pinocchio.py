@@ -78,7 +78,13 @@ def case51_by_hand(p):
 
 
 def from_description(system):
-    """Return a Pinocchio model of a rigid system description (values at the defaults)."""
+    """
+    Return a Pinocchio model of a rigid system description (values at the defaults).
+
+    A fixed joint appends its link to the last moving joint at the placement of the
+    origins since that joint's frame (Pinocchio's own way to weld a body); a joint's
+    armature goes to ``model.armature`` at its velocity index.
+    """
     values = dict(system.parameters)
 
     def num(expr):
@@ -90,17 +96,23 @@ def from_description(system):
 
     model = pin.Model()
     parent = 0
+    armature = []
     for arm in (system.large_arm, system.small_arm):
-        for k, joint in enumerate(arm.joints):
-            axis = np.array([num(a) for a in joint.axis])
-            if joint.type == 'revolute':
-                joint_model = pin.JointModelRevoluteUnaligned(axis)
+        pending = pin.SE3.Identity() if arm is system.large_arm \
+            else placement(system.large_arm.tip)
+        for joint in arm.joints:
+            where = pending * placement(joint.origin)
+            if joint.is_fixed:
+                pending = where
             else:
-                joint_model = pin.JointModelPrismaticUnaligned(axis)
-            where = placement(joint.origin)
-            if arm is system.small_arm and k == 0:
-                where = placement(system.large_arm.tip) * where
-            parent = model.addJoint(parent, joint_model, where, joint.name)
+                axis = np.array([num(a) for a in joint.axis])
+                if joint.type == 'revolute':
+                    joint_model = pin.JointModelRevoluteUnaligned(axis)
+                else:
+                    joint_model = pin.JointModelPrismaticUnaligned(axis)
+                parent = model.addJoint(parent, joint_model, where, joint.name)
+                armature.append(num(joint.armature))
+                pending = pin.SE3.Identity()
             link = joint.link
             tensor = link.inertia
             inertia = np.array([[num(tensor.ixx), num(tensor.ixy), num(tensor.ixz)],
@@ -108,7 +120,8 @@ def from_description(system):
                                 [num(tensor.ixz), num(tensor.iyz), num(tensor.izz)]])
             model.appendBodyToJoint(
                 parent, pin.Inertia(num(link.mass), np.array([num(c) for c in link.com]),
-                                    inertia), pin.SE3.Identity())
+                                    inertia), pending)
+    model.armature = np.array(armature)
     model.gravity.linear = np.array([num(g) for g in system.gravity])
     return model
 
@@ -177,6 +190,25 @@ def test_random_rigid_systems_match_pinocchio(seed):
     model = from_description(system)
     for derive in (compose, derive_direct):
         compare(model, NumericModel(derive(system), backend='lambda'), seed)
+
+
+@pytest.mark.parametrize('route', ['composed', 'direct'])
+def test_fixed_joints_and_armature_match_pinocchio(route):
+    """Fixed joints (mid-chain payload, small-arm base on the mount, tool) and armature."""
+    system = systems.system('fixed_joints')
+    fixed = [j.name for j in system.small_arm.joints if j.is_fixed]
+    assert fixed == ['small_base_weld', 'tool_weld']
+    model = from_description(system)
+    assert model.armature[0] == pytest.approx(0.3) and model.armature[-1] == 0.05
+    compare(model, systems.numeric('fixed_joints', route, 'lambda'), 13)
+    # The armature is exactly the difference to Pinocchio's M without it.
+    numeric = systems.numeric('fixed_joints', route, 'lambda')
+    armature = model.armature.copy()
+    model.armature = np.zeros(model.nv)
+    q = np.linspace(-1.0, 1.0, model.nq)
+    M_bare = pin.crba(model, model.createData(), q)
+    M_bare = np.triu(M_bare) + np.triu(M_bare, 1).T
+    assert_allclose(numeric.mass_matrix(q) - M_bare, np.diag(armature), rtol=0, atol=1e-12)
 
 
 def test_rigid_variant_matches_pinocchio():

@@ -129,14 +129,14 @@ def vehicle_model(pin, parameters):
     return model, frame
 
 
-def arm_model(pin, urdf_text, *, drop_root_inertia=True):
-    """Return Pinocchio's fixed-base model of a URDF text."""
-    model = pin.buildModelFromXML(urdf_text)
-    if drop_root_inertia:
-        # The root link does not move with the arm's joints: it is not part of our arm,
-        # and appendModel would add it to the carrying joint.
-        model.inertias[0] = pin.Inertia.Zero()
-    return model
+def arm_model(pin, urdf_text):
+    """
+    Return Pinocchio's fixed-base model of a URDF text.
+
+    Its root body (the links welded to the root link) stays: appendModel adds it to the
+    carrying joint, as our arm's leading fixed joint puts it on the mount.
+    """
+    return pin.buildModelFromXML(urdf_text)
 
 
 def read_text(file_path):
@@ -273,7 +273,7 @@ def test_mobile_ur5_coordinates(mobile_ur5):
 
 
 def test_mobile_ur5_matches_pinocchio(mobile_ur5):
-    """Composed M, C q', C, G of the 9-DOF system equal Pinocchio's (appendModel)."""
+    """Composed M, C q', C, G of the 9-DOF system (UR5 base link included) = Pinocchio's."""
     pin = pinocchio()
     system, numeric = mobile_ur5
     vehicle, mount = vehicle_model(pin, system.parameters)
@@ -365,11 +365,12 @@ def test_synthetic_large_arm_matches_pinocchio(route):
     }
     system = load(document)
     assert system.large_arm.joint_names == ('j1', 'j2', 'j3')
-    assert [j.link.name for j in system.large_arm.joints] == ['l1', 'l2', 'l3']
+    assert [j.link.name for j in system.large_arm.moving_joints] == ['l1', 'l2', 'l3']
+    root = system.large_arm.joints[0]          # base (2 kg) welded to world: fixed
+    assert root.is_fixed and root.link.name == 'world' and float(root.link.mass) == 2.0
     model = compose(system) if route == 'compose' else derive_direct(system)
     numeric = NumericModel(model, backend=BACKEND)
-    large = arm_model(pin, without(text, links=('fan',), joints=('fan_joint',)),
-                      drop_root_inertia=False)
+    large = arm_model(pin, without(text, links=('fan',), joints=('fan_joint',)))
     placement = pin.SE3(pin.rpy.rpyToMatrix(*tip['rpy']), np.array(tip['xyz']))
     combined = pin.appendModel(large, spinner_model(pin), large.getFrameId('tcp'), placement)
     combined.gravity.linear = np.array([0.5, -1.0, -9.0])
@@ -396,7 +397,8 @@ def test_synthetic_small_arm_matches_pinocchio():
 def test_inertial_rpy_rotates_the_tensor_into_link_axes():
     """A link's inertia is R I R^T with R from its inertial rpy; its COM is kept."""
     arm = urdf.urdf_arm_document(None, 'l1b', 'l2', urdf_xml=synthetic_urdf())
-    link = arm['joints'][0]['link']
+    assert arm['joints'][0]['type'] == 'fixed'     # l1b (0.7 kg) is the root body
+    link = arm['joints'][1]['link']
     tensor = link['inertia']
     tilt = urdf.rotation_rpy((0.3, -0.2, 0.5))     # how synthetic_urdf() writes <inertia>
     rotation = urdf.rotation_rpy((-0.4, 0.1, 0.2))  # l2's <inertial><origin rpy>
@@ -413,7 +415,11 @@ def test_fixed_links_merge_into_the_moving_link():
     """l3 carries the tool and the massless TCP; l1 carries l1b and the camera branch."""
     arm = urdf.urdf_arm_document(None, 'world', 'tcp', urdf_xml=synthetic_urdf())
     masses = [j['link']['mass'] for j in arm['joints']]
-    assert masses == pytest.approx([1.5 + 0.7 + 0.3 + 0.05, 1.2, 0.9 + 0.25])
+    # The root body (base, welded to world) first, as a fixed joint.
+    assert masses == pytest.approx([2.0, 1.5 + 0.7 + 0.3 + 0.05, 1.2, 0.9 + 0.25])
+    assert [j['type'] for j in arm['joints']] == ['fixed', 'revolute', 'prismatic',
+                                                  'revolute']
+    assert arm['joints'][0]['name'] == 'world_fixed' and 'axis' not in arm['joints'][0]
     assert 'tip' in arm                                # f3 and tcp_joint fold into the tip
 
 
@@ -450,7 +456,7 @@ def test_flexible_link_keeps_the_undeformed_frames():
     numeric = urdf.arm_from_urdf(text, 'world', 'tcp', path='large_arm',
                                  flexible_links={'l2': dict(fields, length=0.3)})
     assert flexible.modal_names == ('l2_mode1',)
-    assert flexible.joints[1].link.is_flexible
+    assert flexible.moving_joints[1].link.is_flexible
     q = {se.Symbol('j1'): 0.4, se.Symbol('j2'): -0.1, se.Symbol('j3'): 1.2,
          se.Symbol('l2_mode1'): 0.0, se.Symbol('ell2'): 0.3}
     expected = np.array(derive_arm(rigid).mount.subs(q).tolist(), dtype=float)
@@ -463,9 +469,10 @@ def test_continuous_becomes_revolute_and_axes_are_unit():
     """URDF types map to the description's; a non-unit axis is normalised."""
     arm = urdf.urdf_arm_document(None, 'world', 'tcp', urdf_xml=synthetic_urdf())
     kinds = [(j['name'], j['type']) for j in arm['joints']]
-    assert kinds == [('j1', 'revolute'), ('j2', 'prismatic'), ('j3', 'revolute')]
-    assert arm['joints'][1]['axis'] == pytest.approx([0.6, 0.0, 0.8])
-    assert arm['joints'][0]['link']['name'] == 'l1'
+    assert kinds == [('world_fixed', 'fixed'), ('j1', 'revolute'), ('j2', 'prismatic'),
+                     ('j3', 'revolute')]
+    assert arm['joints'][2]['axis'] == pytest.approx([0.6, 0.0, 0.8])
+    assert arm['joints'][1]['link']['name'] == 'l1'
 
 
 # --------------------------------------------------------------------------------------
@@ -523,7 +530,7 @@ def test_mimic_joint_on_the_chain_is_refused():
     text = synthetic_urdf().replace(
         '<child link="fan"/>', '<child link="fan"/><mimic joint="j1" multiplier="2"/>')
     arm = urdf.urdf_arm_document(None, 'world', 'tcp', urdf_xml=text)
-    assert [j['name'] for j in arm['joints']] == ['j1', 'j2', 'j3']
+    assert [j['name'] for j in arm['joints']] == ['world_fixed', 'j1', 'j2', 'j3']
 
 
 BILLION_LAUGHS = textwrap.dedent("""\
@@ -677,7 +684,7 @@ def test_single_chain_ends_are_detected():
     assert section == {'urdf_xml': text, 'root_link': 'world', 'tip_link': 'tcp'}
     arm = urdf.expand_urdf_arms({'small_arm': section})['small_arm']
     assert arm['name'] == 'chain'
-    assert [j['name'] for j in arm['joints']] == ['j1', 'j2']
+    assert [j['name'] for j in arm['joints']] == ['world_fixed', 'j1', 'j2']
 
 
 def test_branching_tree_names_the_setting_and_lists_the_leaves():
@@ -746,3 +753,94 @@ def test_chain_ends_apply_only_to_urdf_sections():
     assert urdf.with_chain_ends(section) is section
     assert urdf.with_chain_ends(section, 'shoulder_link') == dict(section,
                                                                   root_link='shoulder_link')
+
+
+# --------------------------------------------------------------------------------------
+# Fixed joints: the URDF route (merged) and the same chain with type: fixed joints
+# --------------------------------------------------------------------------------------
+
+FIXED_CHAIN = [   # (joint, type, parent, child, xyz, rpy, axis), links below
+    ('world_joint', 'fixed', 'world', 'base', '0.1 0.2 0.3', '0.1 0.2 0.3', None),
+    ('j1', 'revolute', 'base', 'l1', '0 0 0.2', '0 0 0.3', '0 0.6 0.8'),
+    ('f1', 'fixed', 'l1', 'l1b', '0 0.1 0.25', '0.4 0 -0.2', None),
+    ('j2', 'prismatic', 'l1b', 'l2', '0 0 0.1', '0 0 0', '1 0 0'),
+    ('j3', 'revolute', 'l2', 'l3', '0.3 0 0', '1.5707963267948966 0 0', '0 1 0'),
+    ('f3', 'fixed', 'l3', 'tool', '0 0 0.15', '0 1.5707963267948966 0', None),
+    ('tcp_joint', 'fixed', 'tool', 'tcp', '0 0 0.05', '0 0 0', None),
+]
+FIXED_LINKS = {'base': (2.0, '0.01 0.02 0.03'), 'l1': (1.5, '0.05 0.01 0.1'),
+               'l1b': (0.7, '0.0 0.02 0.04'), 'l2': (1.2, '0.1 0 0.02'),
+               'l3': (0.9, '0.15 0.01 0'), 'tool': (0.25, '0 0 0.03')}
+
+
+def _fixed_chain_urdf():
+    """Return a serial URDF with fixed joints before, between and after moving ones."""
+    links = [_link('world'), _link('tcp')] + [_link(name, mass, xyz)
+                                              for name, (mass, xyz) in FIXED_LINKS.items()]
+    joints = [_joint(name, kind, parent, child, xyz, rpy, axis)
+              for name, kind, parent, child, xyz, rpy, axis in FIXED_CHAIN]
+    return '<robot name="fixedbot">' + ''.join(links) + ''.join(joints) + '</robot>'
+
+
+def _fixed_chain_yaml_arm():
+    """Return the same chain as a joints list: every URDF fixed joint a type: fixed joint."""
+    tilt = urdf.rotation_rpy((0.3, -0.2, 0.5))           # as _link writes the tensor
+    joints = []
+    for name, kind, parent, child, xyz, rpy, axis in FIXED_CHAIN:
+        joint = {'name': name, 'type': 'revolute' if kind == 'continuous' else kind,
+                 'origin': {'xyz': [float(v) for v in xyz.split()],
+                            'rpy': [float(v) for v in rpy.split()]}}
+        if axis:
+            joint['axis'] = [float(v) for v in axis.split()]
+        if child in FIXED_LINKS:
+            mass, com = FIXED_LINKS[child]
+            tensor = tilt @ np.diag((0.01, 0.02, 0.025)) @ tilt.T
+            joint['link'] = {'name': child, 'mass': mass,
+                             'com': [float(v) for v in com.split()],
+                             'inertia': {key: float(tensor[r, c]) for key, (r, c) in
+                                         (('ixx', (0, 0)), ('ixy', (0, 1)), ('ixz', (0, 2)),
+                                          ('iyy', (1, 1)), ('iyz', (1, 2)), ('izz', (2, 2)))}}
+        else:
+            joint['link'] = {'name': child}
+        joints.append(joint)
+    joints[0]['origin'] = {'xyz': [0.1, 0.2, 0.3], 'rpy': [0.1, 0.2, 0.3]}
+    return {'name': 'fixedbot', 'joints': joints}
+
+
+@pytest.mark.parametrize('placement', ['large_arm', 'small_arm'])
+def test_fixed_joints_merged_and_kept_match_pinocchio(placement):
+    """
+    The URDF route (fixed joints merged) and the chain with type: fixed joints both equal
+    Pinocchio's model of the URDF, as a large arm (world-fixed base) and as a small arm on
+    the vehicle (its base welded to the mount, part of M).
+    """
+    pin = pinocchio()
+    text = _fixed_chain_urdf()
+    routes = {'merged': {'urdf_xml': text, 'root_link': 'world', 'tip_link': 'tcp'},
+              'fixed joints': _fixed_chain_yaml_arm()}
+    if placement == 'large_arm':
+        pin_model = pin.appendModel(arm_model(pin, text), spinner_model(pin),
+                                    pin.buildModelFromXML(text).getFrameId('tcp'),
+                                    pin.SE3.Identity())
+        pin_model.gravity.linear = np.array([0.0, 0.0, -9.81])
+    else:
+        vehicle, mount = vehicle_model(pin, description.read_document(MOBILE_UR5)['parameters'])
+        pin_model = pin.appendModel(vehicle, arm_model(pin, text), mount, pin.SE3.Identity())
+        pin_model.gravity.linear = np.array([0.0, 0.0, -9.81])
+    masses = {}
+    for route, arm in routes.items():
+        if placement == 'large_arm':
+            document = {'gravity': [0, 0, '-g0'], 'parameters': {'g0': 9.81},
+                        'large_arm': arm, 'small_arm': SPINNER}
+        else:
+            document = description.read_document(MOBILE_UR5)
+            document['small_arm'] = arm
+        system = load(document)
+        chosen = getattr(system, placement)
+        assert chosen.joint_names == ('j1', 'j2', 'j3'), route
+        masses[route] = sum(float(j.link.mass) for j in chosen.joints
+                            if not j.link.is_flexible)
+        numeric = NumericModel(compose(system), backend=BACKEND)
+        compare_with_pinocchio(numeric, pin, pin_model, seed=21)
+    total = sum(mass for mass, _ in FIXED_LINKS.values())
+    assert masses == {'merged': pytest.approx(total), 'fixed joints': pytest.approx(total)}

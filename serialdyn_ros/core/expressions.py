@@ -48,7 +48,7 @@ import warnings
 
 import symengine as se
 
-from .description import DescriptionError, describe_value
+from .errors import describe_value, DescriptionError
 
 MAX_TEXT_LENGTH = 256
 MAX_NODES = 200
@@ -160,12 +160,20 @@ def parse_scalar(value: Union[int, float, str], names: Collection[str],
 
     ``names`` are the parameter names the expression may use; they become symbols via
     :func:`symbol`.  Anything outside the grammar of this module raises
-    :class:`DescriptionError` with ``path`` and a specific reason.
+    :class:`DescriptionError` with ``path`` and a specific reason.  A symengine
+    expression (built by the package, e.g. from a URDF's numbers; YAML cannot hold one)
+    is taken as it is after the same checks of its names and its value.
     """
+    if isinstance(value, se.Basic):
+        unknown = sorted(free_names(value).difference(names))
+        if unknown:
+            raise DescriptionError(path, f'unknown parameter {unknown[0]!r}')
+        _check_result(value, path)
+        return value
     if isinstance(value, bool):
         raise DescriptionError(path, f'must be a number or parameter name, got {value!r}')
     if isinstance(value, (int, float)):
-        return _number(value, path)
+        return number(value, path)
     if not isinstance(value, str):
         raise DescriptionError(
             path, f'must be a number or parameter name, got {describe_value(value)}')
@@ -198,7 +206,7 @@ def parse_scalar(value: Union[int, float, str], names: Collection[str],
     return result
 
 
-def _number(value: Union[int, float], path: str) -> se.Basic:
+def number(value: Union[int, float], path: str = '') -> se.Basic:
     """Convert a Python number into an exact integer or a double."""
     if isinstance(value, int):
         try:
@@ -295,7 +303,7 @@ class _Walker:
         if isinstance(value, bool) or value is None or value is Ellipsis:
             raise self.fail(f'{value!r} is not allowed')
         if isinstance(value, (int, float)):
-            return _number(value, self.path)
+            return number(value, self.path)
         if isinstance(value, complex):
             raise self.fail('complex numbers are not allowed')
         if isinstance(value, (str, bytes)):

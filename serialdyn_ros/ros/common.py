@@ -13,7 +13,6 @@ import argparse
 import array
 import hashlib
 import json
-import os
 from pathlib import Path
 import re
 import sys
@@ -25,11 +24,12 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from serialdyn_ros.core.cache import default_cache_dir  # noqa: F401 (re-exported for the nodes)
 from serialdyn_ros.core.description import (
     DescriptionError, read_document, System, system_from_document)
+from serialdyn_ros.core.sources import package_share_directory
+from serialdyn_ros.core.sources import resolve_path as resolve_system_path
 from serialdyn_ros.core.urdf import is_urdf_text, urdf_text_arm, with_chain_ends
 
 PACKAGE = 'serialdyn_ros'
 DEFAULT_SYSTEM = 'mobile_manipulator.yaml'
-PACKAGE_URL = 'package://'
 SECTIONS = ('large_arm', 'small_arm')
 # The parameters naming the ends of an arm's URDF chain (see load_description).
 CHAIN_END_PARAMETERS = ('large_arm_root_link', 'large_arm_tip_link', 'small_arm_root_link',
@@ -39,21 +39,13 @@ CONFIGS = ('mobile_manipulator', 'macro_micro')
 
 def package_share(package: str = PACKAGE) -> Path:
     """
-    Return the share directory of ``package`` from the ament index.
+    Return the share directory of ``package``.
 
-    For this package, fall back to the source tree (``<repo>/config`` lives next to the
-    ``serialdyn_ros`` Python package) when the package is not on ``AMENT_PREFIX_PATH``.
+    From :func:`~serialdyn_ros.core.sources.package_share_directory`: for this package
+    the ament index's, else the source tree (``<repo>/config`` lives next to the
+    ``serialdyn_ros`` Python package).
     """
-    from ament_index_python.packages import (
-        get_package_share_directory, PackageNotFoundError)
-    try:
-        return Path(get_package_share_directory(package))
-    except PackageNotFoundError:
-        source = Path(__file__).resolve().parents[2]
-        if package == PACKAGE and (source / 'config').is_dir():
-            return source
-        raise DescriptionError('system_file', f'package {package!r} is not in the ament '
-                                              'index (source the install setup.bash)') from None
+    return Path(package_share_directory(package, path='system_file'))
 
 
 def default_system_file() -> str:
@@ -68,26 +60,16 @@ def config_path(name: str) -> str:
 
 def resolve_path(text: str) -> str:
     """
-    Return a file path for ``text``: an absolute or relative path, or a package URL.
+    Return the file path of ``system_file``; an empty string is the default description.
 
-    ``package://<package>/<relative path>`` resolves against the package's share directory
-    (``ament_index_python``); an empty string is the default description.
+    Otherwise the one resolver of the package
+    (:func:`~serialdyn_ros.core.sources.resolve_path`): an absolute or relative path
+    (from the working directory), ``file://`` or ``package://<package>/<path>``.
     """
     text = text.strip()
     if not text:
         return default_system_file()
-    if text.startswith(PACKAGE_URL):
-        rest = text[len(PACKAGE_URL):]
-        package, _, relative = rest.partition('/')
-        if not package or not relative:
-            raise DescriptionError('system_file', f'expected package://<package>/<path>, '
-                                                  f'got {text!r}')
-        parts = Path(relative).parts
-        if '..' in parts or Path(relative).is_absolute():
-            raise DescriptionError('system_file', f'the path in {text!r} must stay inside '
-                                                  'the package share directory')
-        return str(package_share(package) / relative)
-    return os.path.abspath(os.path.expanduser(text))
+    return resolve_system_path(text, path='system_file')
 
 
 def load_description(system_file: str, large_arm: str = '', small_arm: str = '',
@@ -319,13 +301,13 @@ def spin(node: Any, kind: str = 'single_threaded') -> None:
     time per callback than the default executor's Python wait-set loop); its blocking
     ``spin()`` does not return on shutdown in this rclpy.  ``single_threaded`` is rclpy's
     default executor.  Both are driven by a ``spin_once`` loop with a short timeout that
-    checks the context and :func:`stop_requested`, so a SIGINT/SIGTERM ends the loop
-    within that timeout, between callbacks.
+    checks the context, so a shutdown (SIGINT/SIGTERM) ends the loop within that timeout
+    even if the executor's wake-up is missed.
     """
     executor = make_executor(kind, node.context)
     executor.add_node(node)
     try:
-        while node.context.ok() and not stop_requested():
+        while node.context.ok():
             executor.spin_once(timeout_sec=SPIN_TIMEOUT)
     finally:
         executor.shutdown()
@@ -403,15 +385,11 @@ def run_node(factory: Callable[[], Any], name: str,
     0 after a signal (also one during start-up) or ``--help``, 2 for bad arguments (one
     line, see :func:`check_arguments`), 1 when the node cannot start (the reason is
     logged), the code of a ``SystemExit`` raised by a callback.  ``args`` is the whole
-    command line (default ``sys.argv``).
-
-    rclpy's own signal handlers are not installed (they shut the context down at once,
-    in the middle of a callback, which then fails to publish: "publisher's context is
-    invalid").  SIGINT/SIGTERM only record the request (:func:`stop_requested`); the spin
-    loop ends between callbacks, the node is destroyed (its timers and threads stopped)
-    and only then is the context shut down.  A start-up that polls
-    :func:`stop_requested` (the model build does) ends at once, with exit code 0.  A
-    second signal raises ``KeyboardInterrupt`` in the main thread.
+    command line (default ``sys.argv``).  SIGINT/SIGTERM do not raise in the middle of a
+    callback: rclpy's handler shuts the context down and the executor returns (the Python
+    handler it chains to only records the request, see :func:`stop_requested`).  A
+    signal that shuts the context down while the executor builds its wait set (rclpy then
+    raises an ``RCLError``) also counts as a clean stop.
     """
     import signal
 
@@ -425,13 +403,11 @@ def run_node(factory: Callable[[], Any], name: str,
 
     def request_stop(signum, frame) -> None:
         _STOP_REQUESTS.append(signum)
-        if len(_STOP_REQUESTS) > 1:
-            raise KeyboardInterrupt
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, request_stop)
     try:
-        rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        rclpy.init(args=argv)
     except Exception as error:  # noqa: B902 - rclpy raises RCLError: one line, exit 1
         print(f'{name}: error: cannot initialise ROS: {_one_line(error)}', file=sys.stderr)
         return 1

@@ -89,7 +89,7 @@ from trajectory_msgs.msg import JointTrajectory
 from serialdyn_ros.core.control import (
     actuated_indices, broadcast_gains, DEFAULT_MAX_CONDITION, InverseDynamicsSolver,
     reference_acceleration, SingularityError)
-from serialdyn_ros.core.description import DescriptionError, System, system_from_document
+from serialdyn_ros.core.description import DescriptionError, System
 from serialdyn_ros.core.expressions import evaluate
 from serialdyn_ros.core.pipeline import build_model
 from serialdyn_ros.core.simulate import taylor_prediction
@@ -379,11 +379,14 @@ class DynamicsNode(Node):
         system_file = self.get_parameter('system_file').value
         ends = {name: self.get_parameter(name).value for name in chain_ends}
         try:
-            return load_description(system_file, self.get_parameter('large_arm').value,
-                                    small_arm, ends)
+            doc, system = load_description(system_file, self.get_parameter('large_arm').value,
+                                           small_arm, ends)
         except DescriptionError as error:
             raise StartupError(f'cannot load the system description '
                                f'({system_file or "default"}): {error}') from None
+        for warning in system.warnings:
+            self.get_logger().warning(warning)
+        return doc, system
 
     def _description_topic(self) -> str:
         """Return the resolved ``small_arm_from_topic`` ('' = off); check the combination."""
@@ -605,12 +608,11 @@ class DynamicsNode(Node):
         physical inertias, positive beam data); M positive definite with a condition
         number below max_condition at the current state.
         """
-        doc = dict(runtime.doc)
-        params = dict(doc.get('parameters') or {})
-        params.update(values)
-        doc['parameters'] = params
+        system = runtime.system
+        running = {name: value for name, value in runtime.model.values.items()
+                   if name in system.parameters}
         try:
-            system_from_document(doc)
+            checked = system.with_values({**running, **values})   # reads no file
             g = self._gravity_for(runtime, {**runtime.model.values, **values}, gravity)
         except (DescriptionError, ValueError) as error:
             return f'invalid value: {error}'
@@ -640,6 +642,8 @@ class DynamicsNode(Node):
             model.set_values(old_values, gravity=old_gravity)
         if not reason and not check_only:
             runtime.refresh_constants(bound)
+            for warning in set(checked.warnings) - set(system.warnings):
+                self.get_logger().warning(warning)
         return reason
 
     def parameters_callback(self, params: List[Parameter]) -> SetParametersResult:
