@@ -17,6 +17,8 @@
 # false on both links to reproduce that form.
 #
 # Numbers are plausible SI values for a RALF-like 2 x 3 m aluminium arm (kg, m, N m^2).
+# damping_ratio 0.005 (0.5 % of critical, of each link's own clamped mode) is a typical
+# structural damping of a light metal beam; it enters as D q' (see core/damping.py).
 name: macro_micro
 gravity: [0, -g0, 0]
 parameters:
@@ -53,6 +55,7 @@ large_arm:
           modes: 1
           shape: clamped_free
           tip_rotation: true
+          damping_ratio: 0.005
     - name: ralf_joint2
       type: revolute
       axis: [0, 0, 1]
@@ -67,6 +70,7 @@ large_arm:
           modes: 1
           shape: clamped_free
           tip_rotation: true
+          damping_ratio: 0.005
   tip: {xyz: [0, 0, 0], rpy: [0, 0, 0]}
 small_arm:
   name: sam

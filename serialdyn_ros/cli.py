@@ -3,13 +3,14 @@ Run the ``serialdyn`` command: evaluate, derive, describe and time a coupled sys
 
 .. math::
 
-    M(q)\,\ddot q + C(q, \dot q)\,\dot q + K q + G(q) = B \tau
+    M(q)\,\ddot q + C(q, \dot q)\,\dot q + D \dot q + K q + G(q) = B \tau
 
 ==============================  ==============================================================
 Command                         Output
 ==============================  ==============================================================
-``serialdyn eval SYSTEM``       one JSON object: ``M``, ``C``, ``G``, ``K``, ``B``, ``blocks``,
-                                ``generalized_forces`` (:math:`M\ddot q + C\dot q + Kq + G`),
+``serialdyn eval SYSTEM``       one JSON object: ``M``, ``C``, ``G``, ``K``, ``D``, ``B``,
+                                ``blocks``, ``generalized_forces``
+                                (:math:`M\ddot q + C\dot q + D\dot q + Kq + G`),
                                 energies, the parameters used
 ``serialdyn derive SYSTEM``     closed-form terms (text as the paper prints them, latex,
                                 python or json), see :mod:`serialdyn_ros.core.printing`
@@ -297,7 +298,8 @@ def command_eval(args: argparse.Namespace) -> int:
     M, G = model.mass_and_gravity(q)
     C = model.coriolis_matrix(q, qd)
     K = model.stiffness_matrix()
-    forces = M @ qdd + C @ qd + K @ q + G
+    D = model.damping_matrix()
+    forces = M @ qdd + C @ qd + D @ qd + K @ q + G
     kinetic, gravity_potential, elastic_potential = model.energies(q, qd)
     blocks = model.blocks(q)
     document = {
@@ -311,7 +313,7 @@ def command_eval(args: argparse.Namespace) -> int:
         'gravity': _matrix(model.gravity),
         'parameters': {k: float(v) for k, v in sorted(model.values.items())},
         'M': _matrix(M), 'C': _matrix(C), 'G': _matrix(G), 'K': _matrix(K),
-        'B': _matrix(model.input_matrix()),
+        'D': _matrix(D), 'B': _matrix(model.input_matrix()),
         'blocks': {name: _matrix(blocks[name]) for name in ('M_L', 'M_LS', 'M_cp', 'M_S')},
         'generalized_forces': _matrix(forces),
         'kinetic_energy': kinetic,
@@ -660,12 +662,12 @@ def _add_method(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser of the ``serialdyn`` command."""
     parser = _Parser(prog=PROG, description='Coupled dynamics of a small arm on a large arm: '
-                                            'M qdd + C qd + K q + G = B tau.')
+                                            'M qdd + C qd + D qd + K q + G = B tau.')
     commands = parser.add_subparsers(dest='command', metavar='COMMAND', parser_class=_Parser)
     commands.required = True
     cache_default = os.environ.get('SERIALDYN_CACHE_DIR') or None
 
-    p = commands.add_parser('eval', help='evaluate M, C, G, K, B and the forces at a state '
+    p = commands.add_parser('eval', help='evaluate M, C, G, K, D, B and the forces at a state '
                                          '(JSON)')
     _add_system(p)
     p.add_argument('--q', nargs='+', metavar='V', required=True,

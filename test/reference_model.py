@@ -15,7 +15,9 @@ The whole system is a cloud of weighted material points :math:`r_p(q)`:
   affine motion :math:`r = o + R s` (even a non-orthonormal :math:`R`) is exact;
 * a beam of length :math:`\ell` is sampled at Gauss-Legendre nodes :math:`x_i` with masses
   :math:`\rho A\,w_i`, at :math:`r = W\,(x_i, u(x_i), 0)` (or :math:`(x_i, 0, u(x_i))` for
-  bending along z), :math:`u(x) = \sum_k \psi_k(x) q_{fk}`.
+  bending along z), :math:`u(x) = \sum_k \psi_k(x) q_{fk}`; with ``geometric_stiffening``
+  the axial coordinate is :math:`x_i - \tfrac12\int_0^{x_i} (u')^2 dx` (its own
+  Gauss-Legendre sum per point), and so is the tip frame's.
 
 .. math::
 
@@ -252,6 +254,7 @@ class _Beam:
     nodes: np.ndarray           # x_i on [0, length]
     masses: np.ndarray          # rho A w_i
     tip_body: Optional[tuple] = None    # (modes, mass or None, inertia or None)
+    stiffening: bool = False            # foreshortening of the points along the beam
 
 
 @dataclass
@@ -339,7 +342,8 @@ class ReferenceModel:
                      bending=1 if link.bending == 'y' else 2,
                      tip_rotation=link.tip_rotation, modes=modes,
                      rows=[self.row[n] for n in link.mode_names], nodes=x,
-                     masses=self._num(link.mass_per_length) * w, tip_body=tip_body)
+                     masses=self._num(link.mass_per_length) * w, tip_body=tip_body,
+                     stiffening=link.geometric_stiffening)
 
     def _tip_body_modes(self, joint: _Joint, position: int) -> None:
         """Set a tip-body beam's modes; the default body is the points beyond its tip."""
@@ -374,10 +378,27 @@ class ReferenceModel:
             return transform(rodrigues(joint.axis, q), np.zeros(3))
         return transform(np.eye(3), joint.axis * q)
 
+    def shortening(self, beam: _Beam, q, x: np.ndarray):
+        """
+        Return the foreshortening ``1/2 int_0^x (w')^2`` at the points ``x`` (0 if linear).
+
+        Each point's integral is a Gauss-Legendre sum of its own on ``[0, x]``.
+        """
+        if not beam.stiffening:
+            return np.zeros(len(x))
+        t, w = gauss_legendre(self.nodes)
+        out = []
+        for end in x:
+            s = t * end / beam.length
+            slope = sum(m.slope(s) / beam.length * q[r] for m, r in zip(beam.modes, beam.rows))
+            out.append(0.5 * np.sum(w * end * slope * slope))
+        return np.array(out)
+
     def _tip(self, beam: _Beam, q) -> np.ndarray:
         xi1 = np.array([1.0])
         deflection = sum(m.value(xi1)[0] * q[r] for m, r in zip(beam.modes, beam.rows))
-        translation = [beam.length + 0 * deflection, 0 * deflection, 0 * deflection]
+        back = self.shortening(beam, q, np.array([beam.length]))[0]
+        translation = [beam.length - back + 0 * deflection, 0 * deflection, 0 * deflection]
         translation[beam.bending] = deflection
         theta = [0 * deflection] * 3
         if beam.tip_rotation:
@@ -414,7 +435,7 @@ class ReferenceModel:
                 xi = link.nodes / link.length
                 u = sum(m.value(xi) * q[r] for m, r in zip(link.modes, link.rows))
                 local = np.zeros((len(xi), 3), dtype=np.result_type(q.dtype, float))
-                local[:, 0] = link.nodes
+                local[:, 0] = link.nodes - self.shortening(link, q, link.nodes)
                 local[:, link.bending] = u
             out.append(local @ frame[:3, :3].T + frame[:3, 3])
         return np.concatenate(out)

@@ -15,7 +15,9 @@ so that the two derivation routes can be compared symbolically without rounding 
 Name                        System
 ==========================  ===============================================================
 ``case51``                  paper 5.1, mobile manipulator (rigid)
-``case52``                  paper 5.2, macro/micro, flexible links with tip rotation
+``case52``                  paper 5.2, macro/micro, flexible links with tip rotation, without
+                            the config's structural damping (conservative)
+``case52_damped``           5.2 with structural damping and viscous friction on sam_joint2
 ``case52_flat``             paper 5.2 as printed (``tip_rotation: false``)
 ``polynomial``              5.2 with polynomial modes (2 on link 1, a symbolic one on link 2)
 ``two_modes``               5.2 with 2 clamped-free modes per link
@@ -24,6 +26,11 @@ Name                        System
 ``prismatic_small``         5.2 large arm, small arm with a prismatic joint
 ``rigid_large``             rigid spatial large arm, small arm with a rotated origin
 ``flexible_small``          rigid large arm, small arm with a flexible link
+``stiffening``              5.2 with geometric stiffening: 2 clamped-free modes on link 1,
+                            a symbolic polynomial mode on link 2
+``stiffening_z``            ``bending_z`` with geometric stiffening (spatial)
+``stiffening_small``        ``flexible_small`` with a stiffened clamped_mass beam (1 mode) in
+                            the small arm
 ``clamped_mass``            5.2 with tip-body modes: 2 on link 1 (default tip body: link 2
                             and SAM), 1 on link 2 (tip mass and inertia given)
 ``fixed_joints``            rigid_large with fixed joints (a payload mid-chain, a massive
@@ -67,10 +74,15 @@ def case51() -> Dict[str, Any]:
     return copy.deepcopy(document('mobile_manipulator'))
 
 
-def _macro_micro(tip_rotation: bool = True) -> Dict[str, Any]:
+def _macro_micro(tip_rotation: bool = True, damped: bool = False) -> Dict[str, Any]:
     doc = copy.deepcopy(document('macro_micro'))
     for joint in doc['large_arm']['joints']:
         joint['link']['flexible']['tip_rotation'] = tip_rotation
+        if not damped:
+            joint['link']['flexible'].pop('damping_ratio', None)
+    if damped:
+        doc['large_arm']['joints'][0]['link']['flexible']['damping_ratio'] = 0.02
+        doc['small_arm']['joints'][1]['friction'] = {'viscous': 0.05}
     return doc
 
 
@@ -82,6 +94,12 @@ def case52(tip_rotation: bool = True) -> Dict[str, Any]:
 def case52_flat() -> Dict[str, Any]:
     """Return paper case 5.2 as printed, without the tip slope rotation."""
     return _macro_micro(False)
+
+
+def case52_damped() -> Dict[str, Any]:
+    """Return 5.2 with structural damping (0.02 on link 1, the config's on link 2) and
+    viscous friction on sam_joint2."""
+    return _macro_micro(True, damped=True)
 
 
 def polynomial() -> Dict[str, Any]:
@@ -271,6 +289,32 @@ def clamped_mass() -> Dict[str, Any]:
     return doc
 
 
+def stiffening() -> Dict[str, Any]:
+    """Return 5.2 with geometric stiffening on both beams (2 + 1 modes, two families)."""
+    doc = polynomial()
+    beam1 = doc['large_arm']['joints'][0]['link']['flexible']
+    beam1.update(modes=2, shape='clamped_free', geometric_stiffening=True)
+    doc['large_arm']['joints'][1]['link']['flexible']['geometric_stiffening'] = True
+    return doc
+
+
+def stiffening_z() -> Dict[str, Any]:
+    """Return :func:`bending_z` with geometric stiffening on both beams."""
+    doc = bending_z()
+    for joint in doc['large_arm']['joints']:
+        joint['link']['flexible']['geometric_stiffening'] = True
+    return doc
+
+
+def stiffening_small() -> Dict[str, Any]:
+    """Return :func:`flexible_small` with a stiffened clamped_mass beam in the small arm."""
+    doc = flexible_small()
+    doc['small_arm']['joints'][1]['link']['flexible'].update(
+        modes=1, geometric_stiffening=True,
+        shape={'clamped_mass': {'tip_mass': 0.3, 'tip_inertia': 0.01}})
+    return doc
+
+
 def fixed_joints() -> Dict[str, Any]:
     """
     Return :func:`rigid_large` with fixed joints and armatures.
@@ -324,6 +368,7 @@ VARIANTS: Mapping[str, Callable[[], Dict[str, Any]]] = {
     'case51': case51,
     'case52': case52,
     'case52_flat': case52_flat,
+    'case52_damped': case52_damped,
     'polynomial': polynomial,
     'two_modes': two_modes,
     'bending_z': bending_z,
@@ -333,6 +378,9 @@ VARIANTS: Mapping[str, Callable[[], Dict[str, Any]]] = {
     'rigid_large': rigid_large,
     'flexible_small': flexible_small,
     'clamped_mass': clamped_mass,
+    'stiffening': stiffening,
+    'stiffening_z': stiffening_z,
+    'stiffening_small': stiffening_small,
     'fixed_joints': fixed_joints,
     'fixed_flexible': fixed_flexible,
 }

@@ -35,7 +35,9 @@ def _state(model, rng):
 
 
 def _h(model, q, qd):
-    return model.coriolis_matrix(q, qd) @ qd + model.stiffness_forces(q) + model.gravity_vector(q)
+    """Return the bias C qd + D qd + K q + G (D: the structural damping of 5.2)."""
+    return (model.coriolis_matrix(q, qd) @ qd + model.damping_forces(qd)
+            + model.stiffness_forces(q) + model.gravity_vector(q))
 
 
 def test_efforts_give_the_reference_acceleration(model):

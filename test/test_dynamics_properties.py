@@ -17,13 +17,18 @@ Check structural properties of the derived dynamics at seeded random states.
 * ``generalized_forces`` and ``forward_dynamics`` are inverse to each other;
 * energy balance along a free motion (RK4, :math:`\tau = 0`, with gravity and elasticity):
   :math:`E = T + V_g + V_e` drifts by less than :math:`10^{-7} \max T` over 1.5 s; with a
-  constant torque, :math:`E(t) - E(0) = \int_0^t \dot q^T B \tau\,dt` to the same bound.
+  constant torque, :math:`E(t) - E(0) = \int_0^t \dot q^T B \tau\,dt` to the same bound;
+  with damping (``case52_damped``: structural damping and joint friction),
+  :math:`E(t) - E(0) = \int_0^t \dot q^T (B \tau - D \dot q)\,dt`, with ``D`` computed
+  here from the beam formula, independently of the model.
   The step is :math:`h = \min(0.02/(\omega + \max|\dot q|), 10^{-3})` s with
   :math:`\omega = \sqrt{\lambda_{max}(M^{-1}K)}` the highest modal frequency (about
   150 rad/s for 5.2, so h is about 1e-4 s) and the current largest speed (the light small
   arm spins up to ~100 rad/s); the observed drift is ~1e-9.
 
-Cases: paper 5.1 and 5.2 (with and without tip rotation), default backend.
+Cases: paper 5.1 and 5.2 (with and without tip rotation), and 5.2 with geometric stiffening
+(:func:`systems.stiffening`: the foreshortening makes M, C and G depend on products of the
+modal coordinates), default backend (the generated C).
 
 ==================  ========  ====================================================
 Symbol              Shape     Meaning
@@ -43,7 +48,7 @@ from reference_model import ReferenceModel
 import systems
 from systems import assert_same
 
-CASES = ('case51', 'case52', 'case52_flat')
+CASES = ('case51', 'case52', 'case52_flat', 'stiffening')
 STATES = 10
 DIFFERENCES = 1e-7
 DRIFT = 1e-7
@@ -144,12 +149,12 @@ def test_forward_dynamics_inverts_generalized_forces(case):
         assert_allclose(sum(terms), B @ tau, rtol=0, atol=atol)
 
 
-def simulate(numeric, q, qd, tau, duration, fraction=0.02, longest=1e-3):
+def simulate(numeric, q, qd, tau, duration, fraction=0.02, longest=1e-3, damping=None):
     r"""
     Integrate the motion under constant ``tau`` with RK4; return the energy record.
 
-    The state carries the work :math:`W = \int \dot q^T B \tau\,dt` as an extra
-    component.  Each step is :math:`h = \min(f / (\omega + \max|\dot q|), h_{max})`,
+    The state carries the work :math:`W = \int \dot q^T (B \tau - D \dot q)\,dt` as an
+    extra component (``D`` given, default zero).  Each step is :math:`h = \min(f / (\omega + \max|\dot q|), h_{max})`,
     :math:`\omega` the highest modal frequency at the start.  Returns
     ``(steps, E(t) - E(0) - W(t), T(t))`` sampled after every step.
     """
@@ -159,9 +164,12 @@ def simulate(numeric, q, qd, tau, duration, fraction=0.02, longest=1e-3):
     K = numeric.stiffness_matrix()
     omega = np.sqrt(max(np.linalg.eigvals(np.linalg.solve(M, K)).real.max(), 0.0))
 
+    D = np.zeros((n, n)) if damping is None else damping
+
     def rate(x):
-        return np.concatenate([x[n:2 * n], numeric.forward_dynamics(x[:n], x[n:2 * n], tau),
-                               [x[n:2 * n] @ force]])
+        v = x[n:2 * n]
+        return np.concatenate([v, numeric.forward_dynamics(x[:n], v, tau),
+                               [v @ force - v @ D @ v]])
 
     x = np.concatenate([q, qd, [0.0]])
     start = sum(numeric.energies(q, qd))

@@ -37,15 +37,30 @@ def _state(model, seed):
 
 
 def test_energy_is_conserved_without_efforts(model):
-    """T + V_g + V_e drifts by < 1e-6 of |T| + |V_g| + |V_e| over 1 s at a 1 ms step."""
+    """
+    T + V_g + V_e balances the damping loss to < 1e-6 of |T| + |V_g| + |V_e| over 1 s.
+
+    Without damping (5.1) the energy is conserved; 5.2's structural damping removes
+    int qd^T D qd dt, accumulated here with Simpson's rule on 1 ms substeps.
+    """
     q0, qd0 = _state(model, 21)
     plant = Plant(model, q0, qd0, max_step=1e-3)
     energy0 = plant.energy()
     scale = sum(abs(e) for e in model.energies(q0, qd0)) + 1.0
+    D = model.damping_matrix()
+    lost = 0.0
     for _ in range(10):
-        plant.advance(0.1)
-        assert abs(plant.energy() - energy0) < 1e-6 * scale
+        for _ in range(50):
+            powers = []
+            for _ in range(2):
+                powers.append(plant.qd @ D @ plant.qd)
+                plant.advance(0.001)
+            powers.append(plant.qd @ D @ plant.qd)
+            lost += 0.002 / 6.0 * (powers[0] + 4.0 * powers[1] + powers[2])
+        assert abs(plant.energy() + lost - energy0) < 1e-6 * scale
     assert plant.time == pytest.approx(1.0)
+    if np.any(D):
+        assert lost > 1e-4 * scale
 
 
 def test_matches_a_finer_step_with_fourth_order_convergence(model):
@@ -135,3 +150,18 @@ def test_taylor_prediction_is_third_order(model):
         errors.append(np.max(np.abs(q - fine_q)))
     assert errors[0] < 1e-4
     assert errors[0] / errors[1] > 6.0
+
+
+def test_external_force_enters_like_an_input(model):
+    """A generalized force equal to B tau moves the plant exactly as the efforts tau."""
+    q0, qd0 = _state(model, 31)
+    tau = np.random.default_rng(3).uniform(-1.0, 1.0, len(model.actuated))
+    pushed = Plant(model, q0, qd0, max_step=1e-3)
+    pushed.set_external_force(model.input_matrix() @ tau)
+    pushed.advance(0.05)
+    driven = Plant(model, q0, qd0, max_step=1e-3)
+    driven.set_efforts(tau)
+    driven.advance(0.05)
+    assert_allclose(pushed.q, driven.q, rtol=1e-12, atol=1e-12)
+    pushed.set_external_force(None)
+    assert not np.any(pushed.external)

@@ -143,12 +143,22 @@ def rigid_body(link: RigidLink, frame: se.DenseMatrix) -> Optional[Body]:
 
 def beam_body(link: FlexibleLink, frame: se.DenseMatrix, q_f: Sequence[se.Symbol],
               consts) -> Body:
-    """Return the body of an Euler-Bernoulli beam along +x of ``frame``."""
+    r"""
+    Return the body of an Euler-Bernoulli beam along +x of ``frame``.
+
+    With ``geometric_stiffening`` every pair of modes adds the material function
+    :math:`h_{ab}` with the coefficient :math:`-m_{ab} q_a q_b e_x / (2\ell)`
+    (:mod:`serialdyn_ros.core.foreshortening`).
+    """
     n = link.modes
     rho, length = link.mass_per_length, link.length
     bend = frame[0:3, 1] if link.bending == 'y' else frame[0:3, 2]
     basis = [frame[0:3, 3], frame[0:3, 0]] + [q * bend for q in q_f]
-    gram = se.zeros(n + 2, n + 2)
+    fs = consts.foreshortening
+    pairs = fs.pairs if fs is not None else ()
+    for a, b in pairs:
+        basis.append(-fs.multiplicity((a, b)) * q_f[a] * q_f[b] / (2 * length) * frame[0:3, 0])
+    gram = se.zeros(len(basis), len(basis))
     gram[0, 0] = rho * length
     gram[0, 1] = gram[1, 0] = rho * length ** 2 / 2
     gram[1, 1] = rho * length ** 3 / 3
@@ -157,7 +167,24 @@ def beam_body(link: FlexibleLink, frame: se.DenseMatrix, q_f: Sequence[se.Symbol
         gram[1, k + 2] = gram[k + 2, 1] = rho * length ** 2 * consts.moment[k]
         for j in range(n):
             gram[j + 2, k + 2] = rho * length * consts.mass[j, k]
+    for i in range(len(pairs)):
+        r = n + 2 + i
+        gram[0, r] = gram[r, 0] = rho * length * fs.integral[i]
+        gram[1, r] = gram[r, 1] = rho * length ** 2 * fs.moment[i]
+        for k in range(n):
+            gram[k + 2, r] = gram[r, k + 2] = rho * length * fs.modal[k][i]
+        for j in range(len(pairs)):
+            gram[n + 2 + j, r] = rho * length * fs.gram[j][i]
     return Body(link.name, tuple(basis), gram)
+
+
+def shortening(link: FlexibleLink, consts, q_f: Sequence[se.Symbol]) -> se.Basic:
+    r"""Return the tip's foreshortening :math:`\sum m_{ab} q_a q_b h_{ab}(1) / 2\ell` (or 0)."""
+    fs = consts.foreshortening
+    if fs is None:
+        return se.Integer(0)
+    return se.Add(*[fs.multiplicity(p) * q_f[p[0]] * q_f[p[1]] * t
+                    for p, t in zip(fs.pairs, fs.tip)]) / (2 * link.length)
 
 
 def mass_matrix(bodies: Sequence[Body], q: Sequence[se.Symbol]) -> se.DenseMatrix:
@@ -231,7 +258,8 @@ def derive_chain(name: str, joints: Sequence[Joint], coordinates: Sequence[str],
                     K[ra, rb] = link.flexural_rigidity / link.length ** 3 * consts.stiffness[a, b]
             frame = frame * beam_tip_transform(
                 link.length, link.bending, consts.tip,
-                [s / link.length for s in consts.slope], q_f, link.tip_rotation)
+                [s / link.length for s in consts.slope], q_f, link.tip_rotation,
+                shortening(link, consts, q_f))
         else:
             body = rigid_body(link, frame)
             if body is not None:

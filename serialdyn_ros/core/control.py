@@ -5,7 +5,8 @@ The plant is
 
 .. math::
 
-    M(q)\,\ddot q + h(q, \dot q) = B \tau, \qquad h = C(q, \dot q)\,\dot q + K q + G(q).
+    M(q)\,\ddot q + h(q, \dot q) = B \tau, \qquad
+    h = C(q, \dot q)\,\dot q + D \dot q + K q + G(q).
 
 The coordinates split into the *actuated* ones :math:`r` (the coordinates named by the
 columns of :math:`B`, i.e. the joints) and the *free* ones :math:`f` (the modal coordinates
@@ -206,6 +207,9 @@ class ComputedTorque:
         model = self.model
         M, G = model.mass_and_gravity(q)
         h = model.coriolis_matrix(q, qd) @ qd + model.stiffness_forces(q) + G
+        damping = getattr(model, 'damping_forces', None)
+        if damping is not None:
+            h = h + damping(qd)
         r = self.actuated_index
         a_r = reference_acceleration(q[r], qd[r], np.asarray(q_desired, dtype=float),
                                      np.asarray(qd_desired, dtype=float),

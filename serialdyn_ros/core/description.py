@@ -29,7 +29,7 @@ from .schema import (
     frozen_parameters, Inertia, Joint, Link, ModeShape, ONE, Polynomial, RigidLink,
     System, Transform, Vector3, ZERO)
 from .validation import (
-    arm_from_document, JOINT_TYPES, refuse_unsupported, validate_document)
+    arm_from_document, JOINT_TYPES, validate_document)
 
 __all__ = [
     'MAX_DOCUMENT_BYTES', 'MAX_DOCUMENT_DEPTH', 'MAX_DOCUMENT_NODES', 'read_document',
@@ -37,5 +37,5 @@ __all__ = [
     'Arm', 'check_inertia', 'check_values', 'ClampedFree', 'ClampedMass', 'Expr',
     'FlexibleLink', 'frozen_parameters', 'Inertia', 'Joint', 'Link', 'ModeShape', 'ONE',
     'Polynomial', 'RigidLink', 'System', 'Transform', 'Vector3', 'ZERO', 'arm_from_document',
-    'JOINT_TYPES', 'refuse_unsupported', 'validate_document',
+    'JOINT_TYPES', 'validate_document',
 ]

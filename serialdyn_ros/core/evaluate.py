@@ -3,7 +3,7 @@ Evaluate a derived model numerically: compiled functions of the state and the pa
 
 .. math::
 
-    M(q)\,\ddot q + C(q, \dot q)\,\dot q + K q + G(q) = B \tau
+    M(q)\,\ddot q + C(q, \dot q)\,\dot q + D \dot q + K q + G(q) = B \tau
 
 ==============================  ==========  ================================================
 Method                          Shape       Meaning
@@ -12,9 +12,12 @@ Method                          Shape       Meaning
 ``coriolis_matrix(q, qd)``      N x N       :math:`C` (Christoffel form)
 ``gravity_vector(q)``           N           :math:`G = \partial V_g / \partial q`
 ``stiffness_matrix()``          N x N       :math:`K`
+``damping_matrix()``            N x N       :math:`D` (constant, diagonal), see
+                                            :mod:`serialdyn_ros.core.damping`
 ``input_matrix()``              N x n_j     :math:`B`
-``generalized_forces``          N           :math:`M \ddot q + C \dot q + K q + G`
+``generalized_forces``          N           :math:`M \ddot q + C \dot q + D \dot q + K q + G`
 ``evaluate(q, qd, qdd, out)``   -           :class:`Terms`: M, C, G, K q, tau, one call
+                                            (tau includes :math:`D \dot q`)
 ``evaluate_batch(Q, QD, QDD)``  S x ...     :class:`BatchTerms` of S states, one call
 ``mass_matrix_batch(Q)``        S x N x N   also ``gravity_batch(Q)``, ``coriolis_batch``
 ``blocks(q)``                   -           ``M_L``, ``M_LS``, ``M_cp``, ``M_S``
@@ -58,6 +61,7 @@ import numpy as np
 import symengine as se
 
 from . import codegen
+from .damping import damping_matrix
 from .expressions import symbol
 from .model import SystemModel
 from .symbolic import flatten
@@ -636,6 +640,8 @@ class NumericModel:
             raise ValueError('the parameter values give non-finite gravity or beam constants')
         n = self._n
         out = np.asarray(self._kernels.constant(p), dtype=float).ravel()
+        damping = (damping_matrix(self._system, self.coordinates, new)
+                   if self._system is not None else np.zeros((n, n)))
         with self._lock:
             self._gravity_override = override
             self.values = new
@@ -643,6 +649,9 @@ class NumericModel:
             self.gravity = p[nv:nv + 3].copy()
             self._K = out[:n * n].reshape(n, n).copy()
             self._B = out[n * n:].reshape(n, -1).copy()
+            self._D = damping
+            self._d = np.diag(damping).copy()
+            self._damped = bool(np.any(self._d))
 
     # -- state checks -------------------------------------------------------------------------
     def _state(self, x, name: str) -> np.ndarray:
@@ -695,7 +704,9 @@ class NumericModel:
                     np.concatenate((q, qd, qdd), out=self._in3)
                     self._c_terms(self._pq, self._pqd, self._pqdd, self._pp, target)
                 if out is None:
-                    return Terms._wrap(self._tbuf.copy(), self._n)
+                    out = Terms._wrap(self._tbuf.copy(), self._n)
+            if self._damped:
+                out.tau[:] += self._d * qd
             return out
         q = np.asarray(q, dtype=float)
         qd = np.asarray(qd, dtype=float)
@@ -708,6 +719,8 @@ class NumericModel:
         tau = C @ qd + result.stiffness_forces + G
         if qdd is not None:
             tau = tau + M @ qdd
+        if self._damped:
+            tau = tau + self._d * qd
         result.tau[:] = tau
         return result
 
@@ -756,12 +769,20 @@ class NumericModel:
         """Return ``B``."""
         return self._B.copy()
 
+    def damping_matrix(self) -> np.ndarray:
+        """Return the constant damping matrix ``D`` (zero without damping or friction)."""
+        return self._D.copy()
+
+    def damping_forces(self, qd) -> np.ndarray:
+        """Return ``D qd``."""
+        return self._d * self._state(qd, 'qd')
+
     def stiffness_forces(self, q) -> np.ndarray:
         """Return ``K q``."""
         return self._K @ self._state(q, 'q')
 
     def generalized_forces(self, q, qd, qdd=None) -> np.ndarray:
-        """Return ``M qdd + C qd + K q + G`` (``qdd`` defaults to zero)."""
+        """Return ``M qdd + C qd + D qd + K q + G`` (``qdd`` defaults to zero)."""
         return self.evaluate(q, qd, qdd).tau
 
     def blocks(self, q) -> Dict[str, np.ndarray]:
@@ -791,7 +812,7 @@ class NumericModel:
         return float(t), float(vg), float(ve)
 
     def forward_dynamics(self, q, qd, tau) -> np.ndarray:
-        """Return ``qdd`` solving ``M qdd = B tau - C qd - K q - G``."""
+        """Return ``qdd`` solving ``M qdd = B tau - C qd - D qd - K q - G``."""
         terms = self.evaluate(q, qd)
         rhs = self._B @ np.asarray(tau, dtype=float) - terms.tau
         return np.linalg.solve(terms.M, rhs)
@@ -821,13 +842,18 @@ class NumericModel:
         if out is not None:
             _check_batch_out(out, Q.shape[0], self._n)
         if self.backend == 'c':
-            return self._kernels.terms_batch(Q, QD, QDD, self._p.copy(), _threads(threads),
-                                             out)
+            result = self._kernels.terms_batch(Q, QD, QDD, self._p.copy(), _threads(threads),
+                                               out)
+            if self._damped:
+                result.tau[...] += QD * self._d
+            return result
         M, G, C = self._kernels.evaluate(Q, QD, self._p)
         Kq = Q @ self._K.T
         tau = np.einsum('skj,sj->sk', C, QD) + Kq + G
         if QDD is not None:
             tau = tau + np.einsum('skj,sj->sk', M, QDD)
+        if self._damped:
+            tau = tau + QD * self._d
         result = BatchTerms(M, C, np.ascontiguousarray(G), Kq, tau)
         if out is None:
             return result

@@ -11,7 +11,8 @@ Symbol              Shape   Meaning
 ==================  ======  ===========================================================
 
 The beam tip frame is kept linear in the modal coordinates, exactly as the paper writes it:
-its rotation block is :math:`1 + [\theta]_\times`, not orthonormalised.
+its rotation block is :math:`1 + [\theta]_\times`, not orthonormalised; with geometric
+stiffening its origin moves back along x by the foreshortening (quadratic in the modes).
 """
 
 from __future__ import annotations
@@ -106,19 +107,21 @@ def skew(vector: Sequence[Expr]) -> se.DenseMatrix:
 
 def beam_tip_transform(length: Expr, bending: str, tip: Sequence[Expr],
                        slope: Sequence[Expr], q_f: Sequence[Expr],
-                       tip_rotation: bool) -> se.DenseMatrix:
+                       tip_rotation: bool, shortening: Expr = 0) -> se.DenseMatrix:
     r"""
     Return the beam's deflected tip frame :math:`E = T + \sum_k q_{fk} V_k`.
 
     ``tip[k]`` is :math:`\psi_k(\ell)` and ``slope[k]`` is :math:`\psi_k'(\ell)` (per metre).
     Bending along +y rotates the tip about +z; bending along +z rotates it about -y.
+    ``shortening`` (geometric stiffening) moves the tip back along x by
+    :math:`\tfrac12\int_0^\ell (w')^2 dx`, quadratic in the modal coordinates.
     """
     deflection = sum((t * q for t, q in zip(tip, q_f)), se.Integer(0))
     angle = sum((s * q for s, q in zip(slope, q_f)), se.Integer(0)) if tip_rotation else 0
     if bending == 'y':
-        translation = (length, deflection, 0)
+        translation = (length - shortening, deflection, 0)
         theta = (0, 0, angle)
     else:
-        translation = (length, 0, deflection)
+        translation = (length - shortening, 0, deflection)
         theta = (0, -angle, 0)
     return homogeneous(se.eye(3) + skew(theta), translation)

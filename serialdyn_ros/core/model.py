@@ -3,7 +3,7 @@ Hold the closed-form model of a coupled system, whichever route derived it.
 
 .. math::
 
-    M(q)\,\ddot q + C(q, \dot q)\,\dot q + K q + G(q) = B \tau
+    M(q)\,\ddot q + C(q, \dot q)\,\dot q + D \dot q + K q + G(q) = B \tau
 
 ==================  ==========  ======================================================
 Symbol              Shape       Meaning
@@ -31,6 +31,7 @@ from typing import Callable, Dict, Mapping, Optional, Tuple
 import symengine as se
 
 from .arm import GRAVITY
+from .damping import damping_expressions
 from .description import System
 from .expressions import symbol
 from .symbolic import christoffel
@@ -87,6 +88,13 @@ class SystemModel:
             else:
                 self._cache['C'] = christoffel(self.M, self.q, self.qd)
         return self._cache['C']
+
+    @property
+    def D(self) -> se.DenseMatrix:
+        """Return the constant damping matrix ``D`` (computed once, then kept)."""
+        if 'D' not in self._cache:
+            self._cache['D'] = damping_expressions(self.system, self.coordinates)
+        return self._cache['D']
 
     def elastic_potential(self) -> se.Basic:
         """Return ``q^T K q / 2``."""

@@ -36,13 +36,13 @@ their stiffness integrals are diagonal.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Dict, List, Optional, Tuple
 
 import mpmath
 import symengine as se
 
-from . import clamped_mass
+from . import clamped_mass, foreshortening
 from .description import ClampedFree, ClampedMass, FlexibleLink, Polynomial
 from .expressions import symbol
 
@@ -59,6 +59,7 @@ class BeamConstants:
     mass: se.DenseMatrix
     stiffness: se.DenseMatrix
     values: Dict[se.Symbol, se.Basic]
+    foreshortening: Optional[foreshortening.Foreshortening] = None
 
 
 def clamped_free_eigenvalue(k: int) -> mpmath.mpf:
@@ -198,9 +199,24 @@ def beam_constants(link: FlexibleLink,
     :func:`serialdyn_ros.core.clamped_mass.tip_loads`), ignored by the other families.
     """
     if isinstance(link.shape, ClampedFree):
-        return _clamped_free(link)
+        consts = _clamped_free(link)
+    elif isinstance(link.shape, Polynomial):
+        consts = _polynomial(link, link.shape)
+    elif isinstance(link.shape, ClampedMass):
+        consts = _clamped_mass(link, tip_load)
+    else:
+        raise TypeError(f'unsupported mode shape {link.shape!r}')
+    if not link.geometric_stiffening:
+        return consts
+    values = dict(consts.values)
     if isinstance(link.shape, Polynomial):
-        return _polynomial(link, link.shape)
-    if isinstance(link.shape, ClampedMass):
-        return _clamped_mass(link, tip_load)
-    raise TypeError(f'unsupported mode shape {link.shape!r}')
+        coefficients = [{power: c for power, c in enumerate(row, start=2)}
+                        for row in link.shape.coefficients]
+        extra = foreshortening.polynomial(link.name, coefficients, values)
+    elif isinstance(link.shape, ClampedFree):
+        extra = foreshortening.numeric(
+            link.name, [clamped_free_shape(k)[:2] for k in range(1, link.modes + 1)], values)
+    else:
+        shapes = clamped_mass.shape_numbers(link.modes, *tip_load)['shapes']
+        extra = foreshortening.numeric(link.name, [s[:2] for s in shapes], values)
+    return replace(consts, values=values, foreshortening=extra)

@@ -3,7 +3,7 @@ Print the closed-form terms of a derived model as text, LaTeX, Python or JSON.
 
 .. math::
 
-    M(q)\,\ddot q + C(q, \dot q)\,\dot q + K q + G(q) = B \tau,\qquad
+    M(q)\,\ddot q + C(q, \dot q)\,\dot q + D \dot q + K q + G(q) = B \tau,\qquad
     M = \begin{bmatrix} M_L + M_{L/S} & M_{cp} \\ M_{cp}^T & M_S \end{bmatrix}
 
 ==========  ==========  ============================================================
@@ -17,6 +17,7 @@ Term        Shape       Meaning
 ``C``       N x N       Christoffel-form Coriolis matrix
 ``G``       N x 1       gravity forces, the system's gravity substituted
 ``K``       N x N       modal stiffness
+``D``       N x N       damping (structural and joint friction, constant)
 ``B``       N x n_j     input matrix (columns: the actuated joints)
 ==========  ==========  ============================================================
 
@@ -67,9 +68,9 @@ from .expressions import as_expression
 from .model import SystemModel
 from .symbolic import from_sympy, to_sympy
 
-TERM_NAMES = ('M_cp', 'M_LS', 'M_L', 'M_S', 'M', 'C', 'G', 'K', 'B')
-DEFAULT_TERMS = ('M_cp', 'M_LS', 'M', 'C', 'G', 'K', 'B')
-SYMMETRIC_TERMS = frozenset({'M_LS', 'M_L', 'M_S', 'M', 'K'})
+TERM_NAMES = ('M_cp', 'M_LS', 'M_L', 'M_S', 'M', 'C', 'G', 'K', 'D', 'B')
+DEFAULT_TERMS = ('M_cp', 'M_LS', 'M', 'C', 'G', 'K', 'D', 'B')
+SYMMETRIC_TERMS = frozenset({'M_LS', 'M_L', 'M_S', 'M', 'K', 'D'})
 SIMPLIFY_LEVELS = ('none', 'fast', 'full')
 FORMATS = ('text', 'latex', 'python', 'json')
 DEFAULT_TIMEOUT_S = 10.0
@@ -78,10 +79,10 @@ FAST_MAX_TERMS = 50000
 FACTOR_MAX_TERMS = 200
 
 _TEXT_LABELS = {'M_cp': 'M_CP', 'M_LS': 'M_LS', 'M_L': 'M_L', 'M_S': 'M_S', 'M': 'M',
-                'C': 'C', 'G': 'G', 'K': 'K', 'B': 'B'}
+                'C': 'C', 'G': 'G', 'K': 'K', 'D': 'D', 'B': 'B'}
 _LATEX_LABELS = {'M_cp': ('M', 'cp'), 'M_LS': ('M', 'L/S'), 'M_L': ('M', 'L'),
                  'M_S': ('M', 'S'), 'M': ('M', ''), 'C': ('C', ''), 'G': ('G', ''),
-                 'K': ('K', ''), 'B': ('B', '')}
+                 'K': ('K', ''), 'D': ('D', ''), 'B': ('B', '')}
 _SHORT_NAME = re.compile(r'(q|qd|C|S)\d[\d_]*')
 _RESERVED_PYTHON = frozenset({'math', '_q', '_qd', '_p', 'PARAMETERS', 'COORDINATES',
                               'VELOCITIES', 'ACTUATED'})
@@ -123,6 +124,8 @@ def term_matrix(model: SystemModel, name: str) -> se.DenseMatrix:
         return out
     if name == 'K':
         return model.K
+    if name == 'D':
+        return model.D
     if name == 'B':
         return model.B
     raise ValueError(f'unknown term {name!r} (choose from {", ".join(TERM_NAMES)})')
@@ -863,6 +866,8 @@ def _number_or_text(value: se.Basic) -> Union[float, str]:
 
 
 _CONSTANT_MEANINGS = (
+    (re.compile(r'(.+)_fs_(\w+)$'), "foreshortening integral {k} of {link}: h_ab(xi) = "
+                                   "int_0^xi phi_a' phi_b' (serialdyn_ros.core.foreshortening)"),
     (re.compile(r'(.+)_tip(\d+)$'), 'phi_{k}(1) = psi_{k}(length) of {link} '
                                     "(the paper's she[i])"),
     (re.compile(r'(.+)_slope(\d+)$'), "phi_{k}'(1) = length * psi_{k}'(length) of {link}"),

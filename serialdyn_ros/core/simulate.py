@@ -4,19 +4,22 @@ Simulate the plant: integrate the coupled equations of motion with classical RK4
 .. math::
 
     \frac{d}{dt}\begin{bmatrix} q \\ \dot q \end{bmatrix} =
-    \begin{bmatrix} \dot q \\ M(q)^{-1} \left(B \tau - C(q, \dot q)\,\dot q - K q - G(q)
-    \right) \end{bmatrix}
+    \begin{bmatrix} \dot q \\ M(q)^{-1} \left(B \tau + Q - C(q, \dot q)\,\dot q - D \dot q
+    - K q - G(q) \right) \end{bmatrix}
 
 The efforts :math:`\tau` are held constant over an integration interval (zero-order hold,
 as a real actuator receiving a command stream); the interval is split into equal RK4
-substeps no longer than ``max_step``.  With :math:`\tau = 0` the total energy
-:math:`T + V_g + V_e` is conserved (no damping in the model), which the tests use.
+substeps no longer than ``max_step``.  The total energy :math:`E = T + V_g + V_e` obeys
+:math:`\dot E = \dot q^T (B\tau - D\dot q)` (conserved with :math:`\tau = 0` and no
+damping), which the tests use.
 
 ==================  ==========  ========================================================
 Symbol              Shape       Meaning
 ==================  ==========  ========================================================
 ``q``, ``qd``       N           coordinates and velocities, model order
 ``tau``             n           joint efforts, order of ``model.actuated``
+``Q``               N           external generalized force (a disturbance, see
+                                :mod:`serialdyn_ros.core.disturbance`), held like tau
 ``x``               2N          state ``[q, qd]``
 ``max_step``        scalar      longest RK4 substep (s)
 ==================  ==========  ========================================================
@@ -56,13 +59,29 @@ class Plant:
         self.q = np.zeros(n) if q0 is None else _vector(q0, n, 'q0')
         self.qd = np.zeros(n) if qd0 is None else _vector(qd0, n, 'qd0')
         self.tau = np.zeros(len(model.actuated))
+        self.external = np.zeros(self.size)
+        self._pushed = False
         self.time = 0.0
 
     def derivative(self, x: np.ndarray) -> np.ndarray:
-        """Return ``[qd, qdd]`` at state ``x`` with the current efforts."""
+        """Return ``[qd, qdd]`` at state ``x`` with the current efforts (and force)."""
         n = self.size
-        qdd = self.model.forward_dynamics(x[:n], x[n:], self.tau)
+        if not self._pushed:
+            qdd = self.model.forward_dynamics(x[:n], x[n:], self.tau)
+        else:
+            terms = self.model.evaluate(x[:n], x[n:])
+            rhs = self.model.input_matrix() @ self.tau + self.external - terms.tau
+            qdd = np.linalg.solve(terms.M, rhs)
         return np.concatenate([x[n:], qdd])
+
+    def set_external_force(self, force: Optional[Sequence[float]]) -> None:
+        """Hold the generalized force ``Q`` (model order; None = none) from now on."""
+        if force is None:
+            self.external = np.zeros(self.size)
+            self._pushed = False
+            return
+        self.external = _vector(force, self.size, 'external force')
+        self._pushed = bool(np.any(self.external))
 
     def set_efforts(self, tau: Sequence[float]) -> None:
         """Hold the efforts ``tau`` (order of ``model.actuated``) from now on."""

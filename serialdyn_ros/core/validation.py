@@ -8,9 +8,6 @@ axes, expressions within the safe grammar of :mod:`.expressions`), builds the
 (:func:`~.schema.check_values`).  A problem raises :class:`~.errors.DescriptionError`
 whose message starts with the path of the field, e.g.
 ``small_arm.joints[2].link.inertia.ixx: must be a number or parameter name, got 'foo'``.
-
-Fields whose physics is not implemented yet are refused by :func:`refuse_unsupported`,
-so that none is silently ignored.
 """
 
 from __future__ import annotations
@@ -72,32 +69,7 @@ def validate_document(doc: Mapping[Any, Any], source: Optional[str] = None) -> S
                     large_arm=large_arm, small_arm=small_arm, source=source,
                     strict_inertia=strict)
     notes = check_values(system)
-    refuse_unsupported(system)
     return dataclasses.replace(system, warnings=notes)
-
-
-def refuse_unsupported(system: System) -> None:
-    """
-    Refuse description fields whose physics is not implemented yet, naming the field.
-
-    Each check goes when its physics lands, so that no field is ever silently ignored.
-    """
-    for arm_key in ('large_arm', 'small_arm'):
-        for k, joint in enumerate(getattr(system, arm_key).joints):
-            path = f'{arm_key}.joints[{k}]'
-            if joint.viscous_friction != ZERO:
-                raise DescriptionError(f'{path}.friction.viscous',
-                                       'joint friction is not supported yet')
-            link = joint.link
-            if not isinstance(link, FlexibleLink):
-                continue
-            flexible = f'{path}.link.flexible'
-            if any(z != ZERO for z in link.damping_ratio):
-                raise DescriptionError(f'{flexible}.damping_ratio',
-                                       'structural damping is not supported yet')
-            if link.geometric_stiffening:
-                raise DescriptionError(f'{flexible}.geometric_stiffening',
-                                       'geometric stiffening is not supported yet')
 
 
 def arm_from_document(doc: Mapping[Any, Any], parameters: Mapping[str, float],

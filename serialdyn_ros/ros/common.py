@@ -301,13 +301,13 @@ def spin(node: Any, kind: str = 'single_threaded') -> None:
     time per callback than the default executor's Python wait-set loop); its blocking
     ``spin()`` does not return on shutdown in this rclpy.  ``single_threaded`` is rclpy's
     default executor.  Both are driven by a ``spin_once`` loop with a short timeout that
-    checks the context, so a shutdown (SIGINT/SIGTERM) ends the loop within that timeout
-    even if the executor's wake-up is missed.
+    checks the context and :func:`stop_requested`, so a SIGINT/SIGTERM ends the loop
+    within that timeout, between callbacks.
     """
     executor = make_executor(kind, node.context)
     executor.add_node(node)
     try:
-        while node.context.ok():
+        while node.context.ok() and not stop_requested():
             executor.spin_once(timeout_sec=SPIN_TIMEOUT)
     finally:
         executor.shutdown()
@@ -385,11 +385,15 @@ def run_node(factory: Callable[[], Any], name: str,
     0 after a signal (also one during start-up) or ``--help``, 2 for bad arguments (one
     line, see :func:`check_arguments`), 1 when the node cannot start (the reason is
     logged), the code of a ``SystemExit`` raised by a callback.  ``args`` is the whole
-    command line (default ``sys.argv``).  SIGINT/SIGTERM do not raise in the middle of a
-    callback: rclpy's handler shuts the context down and the executor returns (the Python
-    handler it chains to only records the request, see :func:`stop_requested`).  A
-    signal that shuts the context down while the executor builds its wait set (rclpy then
-    raises an ``RCLError``) also counts as a clean stop.
+    command line (default ``sys.argv``).
+
+    rclpy's own signal handlers are not installed (they shut the context down at once,
+    in the middle of a callback, which then fails to publish: "publisher's context is
+    invalid").  SIGINT/SIGTERM only record the request (:func:`stop_requested`); the spin
+    loop ends between callbacks, the node is destroyed (its timers and threads stopped)
+    and only then is the context shut down.  A start-up that polls
+    :func:`stop_requested` (the model build does) ends at once, with exit code 0.  A
+    second signal raises ``KeyboardInterrupt`` in the main thread.
     """
     import signal
 
@@ -403,11 +407,13 @@ def run_node(factory: Callable[[], Any], name: str,
 
     def request_stop(signum, frame) -> None:
         _STOP_REQUESTS.append(signum)
+        if len(_STOP_REQUESTS) > 1:
+            raise KeyboardInterrupt
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, request_stop)
     try:
-        rclpy.init(args=argv)
+        rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     except Exception as error:  # noqa: B902 - rclpy raises RCLError: one line, exit 1
         print(f'{name}: error: cannot initialise ROS: {_one_line(error)}', file=sys.stderr)
         return 1
