@@ -95,7 +95,7 @@ def plan(share: Path, python_dir: str, numpy_dir: str) -> Dict[Path, str]:
         if new != text:
             changes[path] = new
     if problems:
-        raise LayoutError('the ROS wheels\' CMake exports do not have the expected layout '
+        raise LayoutError("the ROS wheels' CMake exports do not have the expected layout "
                           '(nothing was changed):\n  ' + '\n  '.join(problems))
     return changes
 

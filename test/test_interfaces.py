@@ -83,8 +83,8 @@ def test_rewrite_handles_another_python_version_of_the_build_machine(tmp_path):
     ('/opt/python/cp311-cp311/include/python3.11;/nonexistent/numpy/include',
      'include directory /nonexistent/numpy/include does not exist'),
 ])
-def test_rewrite_refuses_an_unknown_layout_and_changes_nothing(tmp_path, capsys, includes,
-                                                                expected):
+def test_rewrite_refuses_an_unknown_layout_and_changes_nothing(tmp_path, capsys,
+                                                               includes, expected):
     paths = _paths_module()
     venv = _fake_venv(tmp_path, includes)
     before = _texts(venv)
