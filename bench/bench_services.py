@@ -298,12 +298,15 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--system-file', default=None,
                         help='description (default config/mobile_manipulator.yaml)')
     parser.add_argument('--json', action='store_true', help='also print the figures as JSON')
+    parser.add_argument('--write', action='store_true',
+                        help='write the section of docs/BENCHMARKS.md')
     args = parser.parse_args(argv)
     exe = installed_node()
     if exe is None:
         print('SKIP: the package is not built (no installed dynamics_node); run scripts/setup')
         return 0
     work = Path(tempfile.mkdtemp(prefix='serialdyn-services-'))
+    load = os.getloadavg()[0]
     try:
         env = isolated_env(str(work / 'ros_log'))
         env['XDG_CACHE_HOME'] = str(work / 'xdg')
@@ -317,6 +320,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     print(table(figures))
     if args.json:
         print(json.dumps(figures))
+    if args.write:
+        note = (f'The node runs its defaults on the mobile manipulator (model cache private). '
+                f'Phase 1: joint_states alone; phase 2: the same stream while this process '
+                f'calls ~/compute_dynamics (random state, all terms) and ~/inverse_dynamics '
+                f'({args.points} random points) back to back, each answer checked against '
+                'the core (same kernels). Answer time = request sent to response received '
+                'here (DDS and this process included). States answered = stamps that came '
+                'back on ~/computed_torque. The topic latency is in the section above. '
+                f'Load average at the start: {load:.1f}.')
+        common.write_section('services', common.section(
+            'services', 'Dynamics services beside the state path', table(figures) + '\n\n'
+            + note, COMMAND + (f' --points {args.points}' if args.points != 1000 else '')))
     return 0
 
 
