@@ -44,7 +44,7 @@ loaded = time.perf_counter()
 if sys.argv[3] == 'old':
     import symengine as se
     from serialdyn_ros.core.pipeline import derive
-    from serialdyn_ros.core.evaluate import parameter_symbols
+    from serialdyn_ros.core.model_info import parameter_symbols
     from serialdyn_ros.core.symbolic import flatten
     model = derive(system, 'composed')
     p, _ = parameter_symbols(model)
@@ -53,8 +53,8 @@ if sys.argv[3] == 'old':
     se.Lambdify(q + qd + p, flatten(model.coriolis()), backend='llvm', cse=True)
     status, seconds = 'old', {}
 else:
-    model = build_model(system, cache_dir=sys.argv[2])
-    status, seconds = model.cache_status, model.build_seconds
+    report = build_model(system, cache_dir=sys.argv[2]).report
+    status, seconds = report.cache_status, dict(report.seconds)
 done = time.perf_counter()
 print(json.dumps({'import': imported - start, 'build': done - loaded, 'status': status,
                   'seconds': seconds}))

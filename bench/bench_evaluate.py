@@ -1,7 +1,7 @@
 """
 Benchmark numeric evaluation against Pinocchio on the same rigid model (issue targets 1, 2).
 
-Per state: ``NumericModel.evaluate(q, qd, qdd, out=terms)`` (M, C, G, K q and the computed
+Per state: ``NumericModel.evaluate(q, qd, qdd, out=data)`` (M, C, G, K q and the computed
 torque in one kernel call) vs Pinocchio's ``crba + computeCoriolisMatrix +
 computeGeneralizedGravity``.  Batch: ``evaluate_batch`` of S states vs a Python loop over
 the same three Pinocchio calls (results copied into arrays).  Both models are checked to
@@ -51,8 +51,9 @@ def run(quick: bool = False, systems=('case51', 'ur5')):
         label = common.LABELS[name]
         pmodel, pdata = pinocchio_model(system)
         rng = np.random.default_rng(0)
-        ours = {m: build_model(system, method=m, backend='c') for m in ('composed', 'direct')}
-        fallback = build_model(system, method='composed', backend='llvm')
+        ours = {m: build_model(system, method=m, backend='c').model
+                for m in ('composed', 'direct')}
+        fallback = build_model(system, method='composed', backend='llvm').model
         n = ours['composed'].size
         q, qd, qdd = rng.uniform(-1.5, 1.5, n), rng.normal(size=n), rng.normal(size=n)
         M, C, G = pin_terms(pmodel, pdata, q, qd)
@@ -62,7 +63,7 @@ def run(quick: bool = False, systems=('case51', 'ur5')):
             np.testing.assert_allclose(t.C, C, rtol=1e-8, atol=1e-9)
             np.testing.assert_allclose(t.G, G, rtol=1e-8, atol=1e-9)
         pin_one = _pin_calls(pin, pmodel, pdata)
-        out = {m: model.new_terms() for m, model in ours.items()}
+        out = {m: model.create_data() for m, model in ours.items()}
         composed, direct = ours['composed'], ours['direct']
         timers = [
             common.per_call(lambda: pin_one(q, qd), calls),
@@ -132,7 +133,7 @@ def run(quick: bool = False, systems=('case51', 'ur5')):
                          ref, f'{b_pin / t:.1f}× faster',
                          f'≥ 10×: {common.status(b_pin / t >= 10)}'))
         figures[name]['path'] = str(path.relative_to(common.ROOT))
-        figures[name]['lanes'] = composed._kernels.vector_width
+        figures[name]['lanes'] = composed.vector_width
     return rows, figures
 
 

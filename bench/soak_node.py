@@ -121,7 +121,7 @@ def soak(executable: str, env: Dict[str, str], work: Path, duration: float = 30.
     work.mkdir(parents=True, exist_ok=True)
     system_file = system_file or str(common.CONFIG / 'mobile_manipulator.yaml')
     cache_dir = work / 'cache'
-    model = build_model(load_system(system_file), cache_dir=str(cache_dir))
+    model = build_model(load_system(system_file), cache_dir=str(cache_dir)).model
     params = {'system_file': system_file, 'cache_dir': str(cache_dir),
               'qos_depth': 100, 'state_timeout': 0.5}
     params_file = work / 'soak.params.yaml'

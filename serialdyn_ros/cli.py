@@ -273,7 +273,7 @@ def _matrix(value: np.ndarray) -> List:
 
 def command_eval(args: argparse.Namespace) -> int:
     """Evaluate every term at one state and print one JSON object."""
-    from .core.evaluate import available_backends
+    from .core.backends import available_backends
     from .core.pipeline import build_model
     system = load(args.system, args.set)
     overrides = checked_settings(args.set, system)
@@ -290,11 +290,12 @@ def command_eval(args: argparse.Namespace) -> int:
         # compiling C pays off only when the library is kept for the next call
         backend = next((b for b in available_backends() if b != 'c'), 'auto')
     try:
-        model = build_model(system, method=args.method, cache_dir=cache_dir, backend=backend)
+        model, report = build_model(system, method=args.method, cache_dir=cache_dir,
+                                    backend=backend)
     except (ValueError, OSError, RuntimeError) as error:
         raise CliError(f'cannot build the numeric model (backend {backend}): {error}') \
             from None
-    model.set_values(overrides, gravity)
+    model = model.with_values(overrides, gravity)
     M, G = model.mass_and_gravity(q)
     C = model.coriolis_matrix(q, qd)
     K = model.stiffness_matrix()
@@ -306,7 +307,7 @@ def command_eval(args: argparse.Namespace) -> int:
         'system': system.name,
         'method': args.method,
         'backend': model.backend,
-        'cache': getattr(model, 'cache_status', 'disabled'),
+        'cache': report.cache_status,
         'coordinates': list(model.coordinates),
         'actuated': list(model.actuated),
         'q': _matrix(q), 'qd': _matrix(qd), 'qdd': _matrix(qdd),
@@ -347,8 +348,8 @@ def command_modes(args: argparse.Namespace) -> int:
                        f'(joints: {", ".join(joints)}, or all)')
     cache_dir = None if args.no_cache else (args.cache_dir or _default_cache_dir())
     try:
-        model = build_model(system, method=args.method, cache_dir=cache_dir)
-        model.set_values(overrides, gravity)
+        model = build_model(system, method=args.method,
+                            cache_dir=cache_dir).model.with_values(overrides, gravity)
         modes = natural_modes(model, q, hold, relax=not args.no_relax)
     except (ValueError, OSError, RuntimeError, np.linalg.LinAlgError) as error:
         raise CliError(f'cannot compute the natural modes: {error}') from None
@@ -580,15 +581,15 @@ def command_plot(args: argparse.Namespace) -> int:
     else:
         if args.input:
             raise CliError('--input: applies to --what tracking only')
-        from .core.evaluate import available_backends
+        from .core.backends import available_backends
         from .core.pipeline import build_model
         overrides = checked_settings(args.set, system)
         q = state_vector(args.q, '--q', system.coordinate_names)
         # no cache here: the fastest JIT beats compiling C for one evaluation
         backend = next((b for b in available_backends() if b != 'c'), 'auto')
         try:
-            model = build_model(system, method=args.method, backend=backend)
-            model.set_values(overrides)
+            model = build_model(system, method=args.method,
+                                backend=backend).model.with_values(overrides)
             figure = plotting.inertia_figure(model, q)
         except (ValueError, OSError, RuntimeError) as error:
             raise CliError(f'cannot evaluate M (backend {backend}): {error}') from None
@@ -755,9 +756,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--cache-dir', default=cache_default,
                    help='model cache directory (default $SERIALDYN_CACHE_DIR)')
     p.set_defaults(handler=command_cache)
-
-    from .ros.call import add_parser as add_call_parser  # rclpy is imported only by a call
-    add_call_parser(commands)
 
     commands.add_parser('bench', help='run the benchmarks (source tree only; the '
                                       'arguments go to python -m bench.run)', add_help=False)

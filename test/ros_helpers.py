@@ -16,7 +16,8 @@ import time
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
 from serialdyn_ros.core.description import read_document, System, system_from_document
-from serialdyn_ros.core.evaluate import available_backends, NumericModel
+from serialdyn_ros.core.backends import available_backends
+from serialdyn_ros.core.evaluate import compile_model, NumericModel
 from serialdyn_ros.core.pipeline import derive
 
 REPO = Path(__file__).resolve().parent.parent
@@ -61,7 +62,7 @@ def numeric(name: str) -> NumericModel:
     change its values in a test (the model is shared).
     """
     backends = [b for b in available_backends() if b != 'c']
-    return NumericModel(derive(system(name)), backend=backends[0])
+    return compile_model(derive(system(name)), backend=backends[0])
 
 
 # -- installed executables ------------------------------------------------------------------

@@ -53,7 +53,7 @@ import yaml
 from serialdyn_ros.core.compose import compose
 from serialdyn_ros.core.description import read_document, System, system_from_document
 from serialdyn_ros.core.direct import derive_direct
-from serialdyn_ros.core.evaluate import NumericModel
+from serialdyn_ros.core.evaluate import compile_model, NumericModel
 from serialdyn_ros.core.model import SystemModel
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
@@ -435,10 +435,10 @@ def numeric(name: str, route: str = 'composed', backend: str = 'auto') -> Numeri
     """
     Return the compiled model of variant ``name`` by ``route`` ('composed' or 'direct').
 
-    ``backend`` is passed to :class:`NumericModel`; 'auto' is what users get, 'lambda'
+    ``backend`` is passed to :func:`compile_model`; 'auto' is what users get, 'lambda'
     compiles fastest (the symbolic-to-numeric step is the same for every backend).
     """
-    return NumericModel(composed(name) if route == 'composed' else direct(name),
+    return compile_model(composed(name) if route == 'composed' else direct(name),
                         backend=backend)
 
 

@@ -22,7 +22,8 @@ import yaml
 import ros_helpers
 from serialdyn_ros.core import build_worker
 from serialdyn_ros.core.description import DescriptionError, system_from_document
-from serialdyn_ros.core.evaluate import available_backends, NumericModel
+from serialdyn_ros.core.backends import available_backends
+from serialdyn_ros.core.evaluate import compile_model
 from serialdyn_ros.core.pipeline import derive
 from systems import random_rigid_text
 
@@ -67,16 +68,16 @@ def test_child_build_matches_the_direct_route_and_reports_stages(tmp_path):
     doc = ros_helpers.document('mobile_manipulator')
     doc['parameters']['m5'] = 4.25           # a key no other test has cached
     stages = []
-    model = build_worker.build_in_child(doc, None, cache_dir=str(tmp_path / 'cache'),
-                                        progress=lambda s, t: stages.append((s, t)))
-    assert model.cache_status == 'stored', model.cache_note
+    model, report = build_worker.build_in_child(doc, None, cache_dir=str(tmp_path / 'cache'),
+                                                progress=lambda s, t: stages.append((s, t)))
+    assert report.cache_status == 'stored', report.cache_note
     assert model.backend == 'c'
     ended = [s for s, t in stages if t is not None]
     assert ended == ['load', 'derive', 'generate', 'compile', 'store'], stages
     assert [s for s, t in stages if t is None] == ended
     assert all(t >= 0.0 for _, t in stages if t is not None)
-    assert set(model.build_seconds) >= {'derive', 'generate', 'compile', 'load'}
-    reference = NumericModel(derive(system_from_document(doc), 'direct'),
+    assert set(report.seconds) >= {'derive', 'generate', 'compile', 'load'}
+    reference = compile_model(derive(system_from_document(doc), 'direct'),
                              backend=[b for b in available_backends() if b != 'c'][0])
     rng = np.random.default_rng(3)
     for _ in range(5):
@@ -87,19 +88,19 @@ def test_child_build_matches_the_direct_route_and_reports_stages(tmp_path):
                         rtol=1e-10, atol=1e-10)
         assert_allclose(model.gravity_vector(q), reference.gravity_vector(q), rtol=1e-10,
                         atol=1e-10)
-    again = build_worker.build_in_child(doc, None, cache_dir=str(tmp_path / 'cache'))
+    again = build_worker.build_in_child(doc, None, cache_dir=str(tmp_path / 'cache')).report
     assert again.cache_status == 'hit'
 
 
 def test_without_a_usable_cache_the_entry_is_private_and_removed(tmp_path, private_tmp):
     doc = ros_helpers.document('macro_micro')
-    model = build_worker.build_in_child(doc, None, cache_dir=None)
-    assert model.cache_status == 'disabled'
+    report = build_worker.build_in_child(doc, None, cache_dir=None).report
+    assert report.cache_status == 'disabled'
     blocker = tmp_path / 'not_a_directory'
     blocker.write_text('')
-    model = build_worker.build_in_child(doc, None, cache_dir=str(blocker))
-    assert model.cache_status == 'unwritable', model.cache_note
-    assert str(blocker) in model.cache_note
+    model, report = build_worker.build_in_child(doc, None, cache_dir=str(blocker))
+    assert report.cache_status == 'unwritable', report.cache_note
+    assert str(blocker) in report.cache_note
     assert model.mass_matrix(np.zeros(model.size)).shape == (model.size, model.size)
     assert not list(private_tmp.glob('serialdyn-build-*'))
 

@@ -18,8 +18,10 @@ import tokenize
 import numpy as np
 import pytest
 
-from serialdyn_ros.core import cache, evaluate
+from serialdyn_ros.core import cache, pipeline
+from serialdyn_ros.core.backends import available_backends
 from serialdyn_ros.core.description import system_from_document
+from serialdyn_ros.core.expressions import symbol
 from serialdyn_ros.core.pipeline import build_model
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,21 +62,21 @@ def _numbers(model):
 
 def test_store_then_hit_gives_identical_numbers(system, tmp_path):
     root = tmp_path / 'cache'
-    cold = build_model(system, cache_dir=str(root))
-    assert cold.cache_status == 'stored'
+    cold, cold_report = build_model(system, cache_dir=str(root))
+    assert cold_report.cache_status == 'stored'
     assert stat.S_IMODE(root.stat().st_mode) == 0o700
-    warm = build_model(system, cache_dir=str(root))
-    assert warm.cache_status == 'hit', warm.cache_note
+    warm, warm_report = build_model(system, cache_dir=str(root))
+    assert warm_report.cache_status == 'hit', warm_report.cache_note
     assert warm.backend == 'c'
+    assert warm_report.derivation_seconds == 0.0 and 'derive' not in warm_report.seconds
     np.testing.assert_array_equal(_numbers(warm), _numbers(cold))
     assert warm.coordinates == cold.coordinates
     assert warm.values == cold.values
-    warm.set_values({'m2': 3.0})
-    cold.set_values({'m2': 3.0})
-    np.testing.assert_array_equal(_numbers(warm), _numbers(cold))
-    # The symbolic model is derived only when asked for.
-    assert warm._model is None
-    assert warm.model.size == cold.size
+    np.testing.assert_array_equal(_numbers(warm.with_values({'m2': 3.0})),
+                                  _numbers(cold.with_values({'m2': 3.0})))
+    # The symbolic model is derived only when asked for, through the pipeline.
+    assert not hasattr(warm, 'model')
+    assert pipeline.symbolic_model(system).size == cold.size
     entry = _entry(root)
     for name in (cache.MANIFEST, cache.SOURCE, cache.LIBRARY):
         assert not (entry / name).stat().st_mode & 0o077
@@ -90,7 +92,8 @@ def test_other_method_or_description_is_another_entry(system, tmp_path):
     assert cache.cache_key(system_from_document(json.loads(json.dumps(DOC))),
                            'composed', 'c') == key
     build_model(system, cache_dir=root, method='direct')
-    assert build_model(system, cache_dir=root, method='composed').cache_status == 'stored'
+    assert build_model(system, cache_dir=root, method='composed').report.cache_status == \
+        'stored'
     assert len(cache.list_entries(root)) == 2
 
 
@@ -98,7 +101,7 @@ def test_other_method_or_description_is_another_entry(system, tmp_path):
                                     'group_writable', 'missing_library'])
 def test_damaged_entry_is_ignored_and_rebuilt(system, tmp_path, damage):
     root = tmp_path / 'cache'
-    reference = _numbers(build_model(system, cache_dir=str(root)))
+    reference = _numbers(build_model(system, cache_dir=str(root)).model)
     entry = _entry(root)
     if damage == 'library':
         data = bytearray((entry / cache.LIBRARY).read_bytes())
@@ -116,11 +119,11 @@ def test_damaged_entry_is_ignored_and_rebuilt(system, tmp_path, damage):
         os.chmod(entry / cache.LIBRARY, 0o770)
     else:
         (entry / cache.LIBRARY).unlink()
-    model = build_model(system, cache_dir=str(root))
-    assert model.cache_status == 'rebuilt', model.cache_note
-    assert 'ignored' in model.cache_note
+    model, report = build_model(system, cache_dir=str(root))
+    assert report.cache_status == 'rebuilt', report.cache_note
+    assert 'ignored' in report.cache_note
     np.testing.assert_array_equal(_numbers(model), reference)
-    again = build_model(system, cache_dir=str(root))
+    again = build_model(system, cache_dir=str(root)).report
     assert again.cache_status == 'hit', again.cache_note
 
 
@@ -131,8 +134,8 @@ def test_swapped_layout_is_refused_before_use(system, tmp_path):
     doc = json.loads((entry / cache.MANIFEST).read_text())
     doc['info']['coordinates'] = doc['info']['coordinates'][:-1]
     (entry / cache.MANIFEST).write_text(json.dumps(doc))
-    model = build_model(system, cache_dir=str(root))
-    assert model.cache_status == 'rebuilt'
+    model, report = build_model(system, cache_dir=str(root))
+    assert report.cache_status == 'rebuilt'
     assert model.size == 3
 
 
@@ -143,8 +146,7 @@ def test_linked_entry_is_not_followed(system, tmp_path):
     elsewhere = tmp_path / 'elsewhere'
     entry.rename(elsewhere)
     entry.symlink_to(elsewhere, target_is_directory=True)
-    model = build_model(system, cache_dir=str(root))
-    assert model.cache_status == 'untrusted'
+    assert build_model(system, cache_dir=str(root)).report.cache_status == 'untrusted'
     assert entry.is_symlink()
 
 
@@ -156,8 +158,8 @@ def test_foreign_owned_entry_is_left_alone(system, tmp_path):
     entry = _entry(root)
     for path in [entry, *entry.iterdir()]:
         os.chown(path, 12345, 12345)
-    model = build_model(system, cache_dir=str(root))
-    assert model.cache_status == 'untrusted'
+    model, report = build_model(system, cache_dir=str(root))
+    assert report.cache_status == 'untrusted'
     assert entry.stat().st_uid == 12345
     assert model.backend == 'c'
 
@@ -165,18 +167,17 @@ def test_foreign_owned_entry_is_left_alone(system, tmp_path):
 def test_unwritable_cache_dir_falls_back_to_memory(system, tmp_path):
     blocker = tmp_path / 'file'
     blocker.write_text('not a directory')
-    model = build_model(system, cache_dir=str(blocker / 'cache'))
-    assert model.cache_status == 'unwritable'
-    assert 'cannot' in model.cache_note
-    np.testing.assert_allclose(_numbers(model), _numbers(build_model(system)))
+    model, report = build_model(system, cache_dir=str(blocker / 'cache'))
+    assert report.cache_status == 'unwritable'
+    assert 'cannot' in report.cache_note
+    np.testing.assert_allclose(_numbers(model), _numbers(build_model(system).model))
 
 
 def test_open_cache_dir_is_not_trusted(system, tmp_path):
     root = tmp_path / 'cache'
     build_model(system, cache_dir=str(root))
     os.chmod(root, 0o777)
-    model = build_model(system, cache_dir=str(root))
-    assert model.cache_status != 'hit'
+    assert build_model(system, cache_dir=str(root)).report.cache_status != 'hit'
 
 
 def test_list_and_clear(system, tmp_path):
@@ -200,9 +201,9 @@ def test_default_cache_dir_follows_xdg(monkeypatch, tmp_path):
 
 
 def test_lambdify_backends_do_not_cache(system, tmp_path):
-    backend = [b for b in evaluate.available_backends() if b != 'c'][0]
-    model = build_model(system, cache_dir=str(tmp_path), backend=backend)
-    assert model.cache_status == 'unsupported'
+    backend = [b for b in available_backends() if b != 'c'][0]
+    report = build_model(system, cache_dir=str(tmp_path), backend=backend).report
+    assert report.cache_status == 'unsupported'
     assert cache.list_entries(str(tmp_path)) == []
 
 
@@ -210,7 +211,9 @@ FORBIDDEN = {'eval', 'exec', 'sympify', 'pickle', 'cPickle', 'marshal', 'shelve'
              '__import__', 'parse_expr'}
 
 
-@pytest.mark.parametrize('module', ['cache.py', 'codegen.py', 'evaluate.py', 'pipeline.py'])
+@pytest.mark.parametrize('module', ['cache.py', 'codegen.py', 'evaluate.py', 'pipeline.py',
+                                    'model_info.py', 'terms.py', 'backends/__init__.py',
+                                    'backends/c.py', 'backends/lambdify.py'])
 def test_cache_code_never_runs_data(module):
     path = ROOT / 'serialdyn_ros' / 'core' / module
     tokens = tokenize.generate_tokens(io.StringIO(path.read_text()).readline)
@@ -219,18 +222,16 @@ def test_cache_code_never_runs_data(module):
 
 
 def test_arm_models_are_reused_in_memory(system):
-    from serialdyn_ros.core import pipeline
-
     first = pipeline.arm_model(system.small_arm)
     assert pipeline.arm_model(system.small_arm) is first
     doc = json.loads(json.dumps(DOC))
     doc['parameters']['m1'] = 7.0
     other = system_from_document(doc)
     assert pipeline.arm_model(other.small_arm) is first
-    composed = pipeline.derive_with_cache(system)
+    composed = pipeline.symbolic_model(system)
     reference = pipeline.derive(system)
     q = {s: 0.3 * (k + 1) for k, s in enumerate(reference.q)}
-    values = {evaluate.symbol(k): v for k, v in system.parameters.items()}
+    values = {symbol(k): v for k, v in system.parameters.items()}
     for r in range(reference.size):
         for c in range(reference.size):
             a = float(composed.M[r, c].subs(q).subs(values))

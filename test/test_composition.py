@@ -243,9 +243,9 @@ def test_variants_numeric(name):
     assert_same(comp.stiffness_matrix(), dirc.stiffness_matrix(), 'K')
     assert_same(comp.input_matrix(), dirc.input_matrix(), 'B')
     assert_allclose(comp.gravity, dirc.gravity)
-    n_large = len(comp.model.large_coordinates)
+    n_large = len(comp.info.large_coordinates)
     for _ in range(STATES):
-        q, qd = systems.random_state(comp.model, rng)
+        q, qd = systems.random_state(comp, rng)
         M, G = comp.mass_and_gravity(q)
         assert_same(M, dirc.mass_matrix(q), f'M at {q}')
         assert_same(G, dirc.gravity_vector(q), f'G at {q}')

@@ -23,7 +23,8 @@ import systems
 from serialdyn_ros import cli
 from serialdyn_ros.core.control import ComputedTorque
 from serialdyn_ros.core.description import system_from_document
-from serialdyn_ros.core.evaluate import available_backends, NumericModel
+from serialdyn_ros.core.backends import available_backends
+from serialdyn_ros.core.evaluate import compile_model
 from serialdyn_ros.core.expressions import evaluate
 from serialdyn_ros.core.pipeline import derive
 from serialdyn_ros.core.printing import term_matrix
@@ -71,10 +72,11 @@ def independent_damping(doc) -> np.ndarray:
 
 @pytest.fixture(scope='module')
 def damped():
-    """Return (document, numeric model) of 5.2 with damping and joint friction."""
+    """Return (document, numeric model, symbolic model) of 5.2 with damping and friction."""
     doc = systems.case52_damped()
     backend = [b for b in available_backends() if b != 'c'][0]
-    return doc, NumericModel(derive(system_from_document(doc)), backend=backend)
+    symbolic = derive(system_from_document(doc))
+    return doc, compile_model(symbolic, backend=backend), symbolic
 
 
 def test_the_config_has_structural_damping():
@@ -87,11 +89,11 @@ def test_the_config_has_structural_damping():
 
 
 def test_numeric_and_symbolic_damping_match_the_formula(damped):
-    doc, model = damped
+    doc, model, symbolic_model = damped
     expected = independent_damping(doc)
     assert np.count_nonzero(expected) == 3
     assert_allclose(model.damping_matrix(), expected, rtol=1e-8, atol=0)
-    symbolic = term_matrix(model.model, 'D')
+    symbolic = term_matrix(symbolic_model, 'D')
     values = {k: float(v) for k, v in doc['parameters'].items()}
     numeric = np.array([[evaluate(symbolic[i, j], values) for j in range(symbolic.cols)]
                         for i in range(symbolic.rows)])
@@ -99,15 +101,13 @@ def test_numeric_and_symbolic_damping_match_the_formula(damped):
     # parameter changes reach D (like K): doubling rhoA1 scales link 1's entry by sqrt(2)
     i = model.coordinates.index('ralf_link1_mode1')
     before = model.damping_matrix()[i, i]
-    model.set_values({'rhoA1': 2 * doc['parameters']['rhoA1']})
-    try:
-        assert model.damping_matrix()[i, i] == pytest.approx(np.sqrt(2) * before, rel=1e-12)
-    finally:
-        model.set_values({'rhoA1': doc['parameters']['rhoA1']})
+    heavier = model.with_values({'rhoA1': 2 * doc['parameters']['rhoA1']})
+    assert heavier.damping_matrix()[i, i] == pytest.approx(np.sqrt(2) * before, rel=1e-12)
+    assert model.damping_matrix()[i, i] == before
 
 
 def test_generalized_forces_include_damping(damped):
-    _, model = damped
+    _, model, _ = damped
     rng = np.random.default_rng(8)
     q = rng.uniform(-0.5, 0.5, model.size) * 0.1
     qd = rng.uniform(-1.0, 1.0, model.size)
@@ -124,9 +124,9 @@ def test_generalized_forces_include_damping(damped):
 @pytest.mark.parametrize('torque', ['free', 'torque'])
 def test_energy_balance_with_damping(damped, torque):
     """E(t) - E(0) = int qd^T (B tau - D qd) dt along RK4 motions, D from the formula."""
-    doc, model = damped
+    doc, model, _ = damped
     rng = np.random.default_rng(16)
-    q, qd = systems.random_state(model.model, rng, modal_scale=0.05, velocity_scale=0.5)
+    q, qd = systems.random_state(model, rng, modal_scale=0.05, velocity_scale=0.5)
     tau = np.zeros(len(model.actuated))
     if torque == 'torque':
         tau = rng.normal(size=len(tau)) * 2.0
@@ -142,7 +142,7 @@ def test_energy_balance_with_damping(damped, torque):
 
 def test_inverse_dynamics_accounts_for_damping(damped):
     """The computed torques give the reference accelerations through the damped plant."""
-    _, model = damped
+    _, model, _ = damped
     law = ComputedTorque(model, kp=[100.0], kd=[20.0])
     rng = np.random.default_rng(9)
     r = law.actuated_index

@@ -75,7 +75,7 @@ def states(numeric, seed, count=STATES, **scales):
     """Yield seeded random states of ``numeric``."""
     rng = np.random.default_rng(seed)
     for _ in range(count):
-        yield systems.random_state(numeric.model, rng, **scales)
+        yield systems.random_state(numeric, rng, **scales)
 
 
 def test_mass_matrix_symmetric_positive_definite(case):
@@ -195,7 +195,7 @@ def test_energy_balance(case, torque):
     """Check energy conservation (free) or E - E0 = work of B tau (constant torque)."""
     _, numeric = case
     rng = np.random.default_rng(6)
-    q, qd = systems.random_state(numeric.model, rng, modal_scale=0.05, velocity_scale=0.5)
+    q, qd = systems.random_state(numeric, rng, modal_scale=0.05, velocity_scale=0.5)
     tau = np.zeros(len(numeric.actuated))
     if torque == 'torque':
         tau = rng.normal(size=len(tau)) * 2.0

@@ -8,15 +8,20 @@ route of the backends is checked against the closed form), the other derivation 
 """
 
 from pathlib import Path
+import threading
+import weakref
 
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 import symengine as se
 
-from serialdyn_ros.core import codegen, evaluate
+from serialdyn_ros.core import codegen
+from serialdyn_ros.core.backends import available_backends, c
 from serialdyn_ros.core.description import load_system, system_from_document
-from serialdyn_ros.core.evaluate import available_backends, NumericModel, parameter_symbols
+from serialdyn_ros.core.evaluate import compile_model
+from serialdyn_ros.core.model_info import parameter_symbols
+from serialdyn_ros.core.terms import Data
 from serialdyn_ros.core.pipeline import derive
 from serialdyn_ros.core.symbolic import flatten
 
@@ -91,9 +96,9 @@ def _states(n, count, seed):
 
 
 def _check_against_reference(model, backend, seed):
-    numeric = NumericModel(model, backend=backend)
+    numeric = compile_model(model, backend=backend)
     assert numeric.backend == backend
-    ref = Reference(model, numeric._p)
+    ref = Reference(model, numeric.parameter_vector)
     Q, QD, QDD = _states(model.size, 4, seed)
     for q, qd, qdd in zip(Q, QD, QDD):
         M, C, G, vg = ref.terms(q, qd)
@@ -113,7 +118,7 @@ def _check_against_reference(model, backend, seed):
                         [0.5 * qd @ M @ qd, vg, 0.5 * q @ ref.K @ q], rtol=RTOL, atol=ATOL)
         blocks = numeric.blocks(q)
         for name, (rows, cols, f) in ref.blocks.items():
-            expected = np.asarray(f(np.concatenate([q, numeric._p])), dtype=float)
+            expected = np.asarray(f(np.concatenate([q, numeric.parameter_vector])), dtype=float)
             assert_allclose(blocks[name], expected.reshape(rows, cols), rtol=RTOL, atol=ATOL)
     # The skew-symmetry of Mdot - 2C (the Christoffel form's defining property).
     q, qd = Q[0], QD[0]
@@ -137,7 +142,7 @@ def test_flexible_backend_matches_symbolic_model(flexible, backend):
 
 @pytest.mark.parametrize('backend', available_backends())
 def test_batch_equals_single_states(flexible, backend):
-    numeric = NumericModel(flexible, backend=backend)
+    numeric = compile_model(flexible, backend=backend)
     Q, QD, QDD = _states(flexible.size, 300, seed=3)
     for threads in (1, 2):
         batch = numeric.evaluate_batch(Q, QD, QDD, threads=threads)
@@ -156,8 +161,8 @@ def test_batch_equals_single_states(flexible, backend):
 
 def test_composed_and_direct_compile_to_the_same_numbers():
     system = load_system(str(ROOT / 'config' / 'mobile_manipulator.yaml'))
-    composed = NumericModel(derive(system, 'composed'))
-    direct = NumericModel(derive(system, 'direct'))
+    composed = compile_model(derive(system, 'composed'))
+    direct = compile_model(derive(system, 'direct'))
     Q, QD, QDD = _states(composed.size, 50, seed=4)
     a = composed.evaluate_batch(Q, QD, QDD)
     b = direct.evaluate_batch(Q, QD, QDD)
@@ -169,7 +174,7 @@ def test_case51_matches_pinocchio(case51):
     pytest.importorskip('pinocchio')
     from bench.pin_reference import pinocchio_model, terms
 
-    numeric = NumericModel(case51)
+    numeric = compile_model(case51)
     model, data = pinocchio_model(case51.system)
     Q, QD, _ = _states(numeric.size, 5, seed=5)
     for q, qd in zip(Q, QD):
@@ -182,24 +187,34 @@ def test_case51_matches_pinocchio(case51):
 
 @pytest.mark.parametrize('backend', available_backends())
 def test_parameters_and_gravity_change_without_rederiving(flexible, backend):
-    numeric = NumericModel(flexible, backend=backend)
-    reference = NumericModel(flexible, backend='lambda')
+    numeric = compile_model(flexible, backend=backend)
+    reference = compile_model(flexible, backend='lambda')
     q, qd, _ = _states(numeric.size, 1, seed=6)
-    for model in (numeric, reference):
-        model.set_values({'cc': -0.4, 'ms': 2.5, 'ei': 120.0}, gravity=[0.5, -3.0, 1.0])
+    before = numeric.evaluate(q[0], qd[0]).buffer.copy()
+    original = numeric
+    numeric, reference = (model.with_values({'cc': -0.4, 'ms': 2.5, 'ei': 120.0},
+                                            gravity=[0.5, -3.0, 1.0])
+                          for model in (numeric, reference))
+    assert numeric.kernels is original.kernels          # shared, not recompiled
+    assert_allclose(original.evaluate(q[0], qd[0]).buffer, before, rtol=0, atol=0)
+    assert original.values['ms'] == 1.5 and numeric.values['ms'] == 2.5
     assert_allclose(numeric.gravity, [0.5, -3.0, 1.0])
+    # The gravity override is kept by a later with_values without gravity.
+    assert_allclose(numeric.with_values({'ms': 2.0}).gravity, [0.5, -3.0, 1.0])
     assert_allclose(numeric.evaluate(q[0], qd[0]).buffer, reference.evaluate(q[0], qd[0]).buffer,
                     rtol=1e-11, atol=1e-11)
     assert_allclose(numeric.stiffness_matrix(), reference.stiffness_matrix(), rtol=1e-12)
     with pytest.raises(KeyError, match='unknown parameter'):
-        numeric.set_values({'nope': 1.0})
+        numeric.with_values({'nope': 1.0})
     with pytest.raises(ValueError, match='finite'):
-        numeric.set_values({'ms': float('nan')})
+        numeric.with_values({'ms': float('nan')})
+    with pytest.raises(ValueError, match='finite'):
+        numeric.with_values({}, gravity=[0.0, float('inf'), 0.0])
 
 
 def test_out_buffer_is_reused_and_inputs_are_checked(case51):
-    numeric = NumericModel(case51)
-    out = numeric.new_terms()
+    numeric = compile_model(case51)
+    out = numeric.create_data()
     q, qd, qdd = _states(numeric.size, 1, seed=7)
     result = numeric.evaluate(q[0], qd[0], qdd[0], out=out)
     assert result is out
@@ -212,7 +227,7 @@ def test_out_buffer_is_reused_and_inputs_are_checked(case51):
     with pytest.raises(ValueError, match='qdd must have 6 values'):
         numeric.evaluate(q[0], qd[0], np.zeros(7))
     with pytest.raises(ValueError, match='out must be'):
-        numeric.evaluate(q[0], qd[0], out=evaluate.Terms(3))
+        numeric.evaluate(q[0], qd[0], out=Data(3))
     assert_allclose(numeric.evaluate(list(q[0]), tuple(qd[0])).buffer,
                     numeric.evaluate(q[0], qd[0]).buffer, rtol=0, atol=0)
 
@@ -239,10 +254,10 @@ def test_printer_refuses_what_it_does_not_know():
 
 def test_without_a_compiler_the_model_falls_back(case51, monkeypatch):
     monkeypatch.setattr(codegen, 'find_compiler', lambda: None)
-    monkeypatch.setattr(evaluate, '_LIBRARIES', {})
-    numeric = NumericModel(case51, backend='c')
+    monkeypatch.setattr(c, '_compiled', weakref.WeakValueDictionary())
+    numeric = compile_model(case51, backend='c')
     assert numeric.backend in ('llvm', 'lambda')
-    reference = NumericModel(case51, backend='lambda')
+    reference = compile_model(case51, backend='lambda')
     q, qd, _ = _states(numeric.size, 1, seed=8)
     assert_allclose(numeric.evaluate(q[0], qd[0]).buffer, reference.evaluate(q[0], qd[0]).buffer,
                     rtol=1e-11, atol=1e-11)
@@ -252,3 +267,48 @@ def test_a_present_compiler_gives_the_c_backend():
     if codegen.find_compiler() is None:
         pytest.skip('no C compiler here')
     assert available_backends()[0] == 'c'
+
+
+def test_the_model_is_immutable_and_derives_nothing(case51):
+    numeric = compile_model(case51)
+    with pytest.raises(AttributeError, match='immutable'):
+        numeric.size = 3
+    with pytest.raises(AttributeError, match='immutable'):
+        numeric.values = {}
+    with pytest.raises(TypeError):
+        numeric.values['m5'] = 3.0
+    with pytest.raises(ValueError):
+        numeric.gravity[0] = 1.0
+    numeric.parameter_vector[:] = 0.0            # a copy as well
+    assert np.any(numeric.parameter_vector != 0.0)
+    numeric.stiffness_matrix()[:] = 7.0          # a copy: the model's K is unchanged
+    assert not np.any(numeric.stiffness_matrix() == 7.0)
+    assert not hasattr(numeric, 'model')        # the symbolic model only through pipeline
+    assert not hasattr(numeric, 'set_values')
+
+
+@pytest.mark.parametrize('backend', available_backends())
+def test_threads_with_their_own_data_agree_with_one_thread(case51, backend):
+    """Two threads, each with its own Data (and one sharing convenience calls): exact."""
+    numeric = compile_model(case51, backend=backend)
+    Q, QD, QDD = _states(numeric.size, 200, seed=9)
+    expected = [numeric.evaluate(q, qd, qdd).buffer.copy() for q, qd, qdd in zip(Q, QD, QDD)]
+    masses = [numeric.mass_matrix(q) for q in Q]
+    failures = []
+
+    def work(offset: int) -> None:
+        data = numeric.create_data()
+        for _ in range(5):
+            for k in range(offset, len(Q), 2):
+                numeric.evaluate(Q[k], QD[k], QDD[k], out=data)
+                if not np.array_equal(data.buffer, expected[k]):
+                    failures.append(('evaluate', k))
+                if not np.array_equal(numeric.mass_matrix(Q[k]), masses[k]):
+                    failures.append(('mass_matrix', k))
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in (0, 1)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not failures, failures[:5]

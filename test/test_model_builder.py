@@ -12,7 +12,8 @@ import yaml
 import ros_helpers
 from serialdyn_ros.core import build_worker
 from serialdyn_ros.core.description import system_from_document
-from serialdyn_ros.core.evaluate import available_backends, NumericModel
+from serialdyn_ros.core.backends import available_backends
+from serialdyn_ros.core.evaluate import compile_model
 from serialdyn_ros.core.pipeline import derive
 from serialdyn_ros.ros import model_builder
 from systems import random_rigid_text
@@ -53,27 +54,27 @@ def test_a_system_beyond_max_coordinates_is_refused_before_deriving():
     assert 'max_coordinates = 6' in str(error.value)
     assert '7 coordinates' in str(error.value)
     assert not started
-    model, _ = _build(ros_helpers.document('mobile_manipulator'), cache_dir='',
-                      max_coordinates=6)
+    (model, _), _ = _build(ros_helpers.document('mobile_manipulator'), cache_dir='',
+                           max_coordinates=6)
     assert model.size == 6
 
 
 def test_progress_is_logged_with_times_and_a_hit_is_one_line(tmp_path):
     doc = ros_helpers.document('macro_micro')
     doc['parameters']['g0'] = 9.80           # a key of its own
-    model, log = _build(doc, cache_dir=str(tmp_path / 'cache'))
+    (model, _), log = _build(doc, cache_dir=str(tmp_path / 'cache'))
     text = log.text()
     for words in ('building', 'child process', 'deriving the equations...',
                   'deriving the equations: done in', 'generating C: done in',
                   'compiling: done in', 'built in', 'no time limit'):
         assert words in text, (words, text)
-    reference = NumericModel(derive(system_from_document(doc), 'direct'),
+    reference = compile_model(derive(system_from_document(doc), 'direct'),
                              backend=[b for b in available_backends() if b != 'c'][0])
     q = np.random.default_rng(5).normal(size=model.size)
     assert_allclose(model.mass_matrix(q), reference.mass_matrix(q), rtol=1e-10, atol=1e-10)
     again, log = _build(doc, cache_dir=str(tmp_path / 'cache'))
     assert len(log.lines) == 1 and 'loaded from the model cache' in log.text()
-    assert again.cache_status == 'hit'
+    assert again.report.cache_status == 'hit'
 
 
 def test_the_time_limit_names_its_parameter(tmp_path):

@@ -36,7 +36,7 @@ import yaml
 from reference_model import cantilever_mode, gauss_legendre, polynomial_mode
 from serialdyn_ros.core.arm import derive_arm
 from serialdyn_ros.core.description import arm_from_document
-from serialdyn_ros.core.evaluate import NumericModel
+from serialdyn_ros.core.evaluate import compile_model
 from serialdyn_ros.core.expressions import evaluate
 from serialdyn_ros.core.modes import (beam_constants, clamped_free_eigenvalue,
                                       clamped_free_shape)
@@ -160,10 +160,9 @@ def test_derived_stiffness_is_ei_beta4_over_length3():
 
 
 def test_system_stiffness_follows_parameter_changes():
-    """Check NumericModel's K of 5.2 with 2 modes per link after changing EI and length."""
-    numeric = systems.numeric('two_modes', 'composed', 'lambda')
+    """Check the numeric model's K of 5.2 with 2 modes per link after changing EI and length."""
     values = {'EI1': 1.5e4, 'l1': 2.5, 'EI2': 3e4, 'l2': 3.5}
-    fresh = NumericModel(numeric.model, values=values, backend='lambda')
+    fresh = compile_model(systems.composed('two_modes'), values=values, backend='lambda')
     K = fresh.stiffness_matrix()
     rows = {c: k for k, c in enumerate(fresh.coordinates)}
     for link, ei, ell in ((1, 'EI1', 'l1'), (2, 'EI2', 'l2')):

@@ -244,7 +244,7 @@ def work(tmp_path_factory) -> Path:
 def model(work):
     """Return the core's numeric model (compiled once, the node loads it from the cache)."""
     system = system_from_document(ros_helpers.document('mobile_manipulator'))
-    return build_model(system, cache_dir=str(work / 'cache'))
+    return build_model(system, cache_dir=str(work / 'cache')).model
 
 
 @pytest.fixture(scope='module')

@@ -3,7 +3,7 @@ Integration tests of ``dynamics_node``: the colcon-installed executable, real DD
 
 One node per system runs for the whole module (started from ``lib/serialdyn_ros`` with a
 ``--params-file``); the tests talk to it with rclpy and compare every output with the core
-evaluated in this process (a separately compiled ``NumericModel`` with the same parameter
+evaluated in this process (a separately compiled numeric model with the same parameter
 values), the efforts with :mod:`serialdyn_ros.core.control`.  The ROS environment is
 isolated by test/conftest.py (``ROS_DOMAIN_ID`` per session, localhost discovery); the
 node's model cache is a private temporary directory.
@@ -32,7 +32,8 @@ import ros_helpers
 from ros_helpers import Process, RosClient
 from serialdyn_ros.core.control import ComputedTorque, sample_trajectory
 from serialdyn_ros.core.description import system_from_document
-from serialdyn_ros.core.evaluate import available_backends, NumericModel
+from serialdyn_ros.core.backends import available_backends
+from serialdyn_ros.core.evaluate import compile_model
 from serialdyn_ros.core.pipeline import build_model, derive
 from serialdyn_ros.ros.common import load_description
 
@@ -111,9 +112,9 @@ def node(installed_prefix, work, ros):
 @pytest.fixture(scope='module')
 def model():
     """Return the core model of the mobile manipulator with values.m5 = M5 (test side)."""
-    numeric = NumericModel(derive(system_from_document(ros_helpers.document(
+    numeric = compile_model(derive(system_from_document(ros_helpers.document(
         'mobile_manipulator'))), backend=_backend())
-    numeric.set_values({'m5': M5})
+    numeric = numeric.with_values({'m5': M5})
     return numeric
 
 
@@ -408,9 +409,9 @@ def test_runtime_value_change_updates_the_inertia(io, model):
     ros = io['ros']
     result = _set(ros, 'values.m6', 3.25, ParameterType.PARAMETER_DOUBLE)
     assert result.successful, result.reason
-    changed = NumericModel(derive(system_from_document(ros_helpers.document(
+    changed = compile_model(derive(system_from_document(ros_helpers.document(
         'mobile_manipulator'))), backend=_backend())
-    changed.set_values({'m5': M5, 'm6': 3.25})
+    changed = changed.with_values({'m5': M5, 'm6': 3.25})
     q, qd = _random_state(model, 8)
     msg = _state_msg(model.coordinates, q, qd)
     _wait_value(io, 'M', changed.mass_matrix(q), action=lambda: io['states'].publish(msg))
@@ -442,9 +443,9 @@ def test_gravity_override_changes_g(io, model):
     ros = io['ros']
     result = _set(ros, 'gravity', [1.0, 2.0, -3.0], ParameterType.PARAMETER_DOUBLE_ARRAY)
     assert result.successful, result.reason
-    other = NumericModel(derive(system_from_document(ros_helpers.document(
+    other = compile_model(derive(system_from_document(ros_helpers.document(
         'mobile_manipulator'))), backend=_backend())
-    other.set_values({'m5': M5}, gravity=[1.0, 2.0, -3.0])
+    other = other.with_values({'m5': M5}, gravity=[1.0, 2.0, -3.0])
     q, qd = _random_state(model, 10)
     msg = _state_msg(model.coordinates, q, qd)
     _wait_value(io, 'G', other.gravity_vector(q), action=lambda: io['states'].publish(msg))
@@ -512,8 +513,8 @@ def test_reload_good_and_bad_descriptions(io, node, model):
     system_file.write_text(yaml.safe_dump(doc))
     response = ros.call(Trigger, NODE + '/reload', timeout=120.0)
     assert response.success, response.message
-    changed = NumericModel(derive(system_from_document(doc)), backend=_backend())
-    changed.set_values({'m5': M5})      # still overridden by the params file
+    changed = compile_model(derive(system_from_document(doc)), backend=_backend())
+    changed = changed.with_values({'m5': M5})      # still overridden by the params file
     q, qd = _random_state(model, 11)
     msg = _state_msg(model.coordinates, q, qd)
     _wait_value(io, 'M', changed.mass_matrix(q), action=lambda: io['states'].publish(msg))
@@ -566,7 +567,7 @@ def test_modal_coordinates_default_to_zero(installed_prefix, work, ros):
     process = _start(installed_prefix, work, params, node_name='flex_node')
     try:
         _wait_ready(ros, process, '/flex_node/describe')
-        flex = NumericModel(derive(system_from_document(ros_helpers.document(
+        flex = compile_model(derive(system_from_document(ros_helpers.document(
             'macro_micro'))), backend=_backend())
         inbox = ros.subscribe(Float64MultiArray, '/flex_node/inertia')
         states = ros.publisher(JointState, 'joint_states')
@@ -615,8 +616,8 @@ def test_example_params_file_starts_the_node(installed_prefix, work, ros):
         described = _describe(ros)
         assert described['values']['m6'] == doc['values']['m6']
         assert described['command_joints'] == doc['command_joints']
-        expected = NumericModel(derive(system), backend=_backend())
-        expected.set_values(doc['values'])
+        expected = compile_model(derive(system), backend=_backend())
+        expected = expected.with_values(doc['values'])
         q = np.array([0.1, -0.2, 0.3, 0.4, -0.5, 0.6])
         inbox = ros.subscribe(Float64MultiArray, NODE + '/inertia')
         states = ros.publisher(JointState, 'joint_states')

@@ -32,7 +32,7 @@ from serialdyn_ros.core import cache
 from serialdyn_ros.core.control import ComputedTorque
 from serialdyn_ros.core.description import (
     DescriptionError, load_system, read_document, system_from_document)
-from serialdyn_ros.core.evaluate import available_backends
+from serialdyn_ros.core.backends import available_backends
 from serialdyn_ros.core.pipeline import build_model
 from serialdyn_ros.ros.common import load_description
 
@@ -68,7 +68,7 @@ def _expected(xml: str = UR5_XML):
         doc['small_arm'] = {'name': 'ur5', 'urdf_xml': xml, 'root_link': 'base_link',
                             'tip_link': 'tool0'}
         system = system_from_document(doc)
-    return build_model(system, backend=backend)
+    return build_model(system, backend=backend).model
 
 
 # -- description loading (no ROS graph) ------------------------------------------------------

@@ -40,7 +40,7 @@ import pytest
 
 from serialdyn_ros.core.compose import compose
 from serialdyn_ros.core.direct import derive_direct
-from serialdyn_ros.core.evaluate import NumericModel
+from serialdyn_ros.core.evaluate import compile_model
 from serialdyn_ros.core.expressions import evaluate
 import systems
 
@@ -189,7 +189,7 @@ def test_random_rigid_systems_match_pinocchio(seed):
     assert 'prismatic' in kinds
     model = from_description(system)
     for derive in (compose, derive_direct):
-        compare(model, NumericModel(derive(system), backend='lambda'), seed)
+        compare(model, compile_model(derive(system), backend='lambda'), seed)
 
 
 @pytest.mark.parametrize('route', ['composed', 'direct'])

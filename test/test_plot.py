@@ -46,8 +46,8 @@ def mpl():
 def macro():
     """Return the system, composed and direct numeric models of the macro/micro case."""
     system = cli.load(MACRO)
-    return (system, build_model(system, method='composed', backend='llvm'),
-            build_model(system, method='direct', backend='llvm'))
+    return (system, build_model(system, method='composed', backend='llvm').model,
+            build_model(system, method='direct', backend='llvm').model)
 
 
 def _check_png(path: Path, min_width: int = 500, min_height: int = 350):

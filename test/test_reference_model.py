@@ -32,7 +32,7 @@ import pytest
 
 from reference_model import (cantilever_root, equivalent_points, ReferenceModel,
                              rodrigues, rotation_rpy)
-from serialdyn_ros.core.evaluate import NumericModel
+from serialdyn_ros.core.evaluate import compile_model, NumericModel
 import systems
 from systems import assert_same
 
@@ -60,7 +60,7 @@ def compare(numeric: NumericModel, reference: ReferenceModel, rng) -> None:
     assert_same(numeric.stiffness_matrix(), reference.stiffness_matrix(), EXACT, 'K')
     assert_same(numeric.input_matrix(), reference.input_matrix(), EXACT, 'B')
     for _ in range(STATES):
-        q, qd = systems.random_state(numeric.model, rng)
+        q, qd = systems.random_state(numeric, rng)
         M, G = numeric.mass_and_gravity(q)
         assert_same(M, reference.mass_matrix(q), EXACT, f'M at {q}')
         assert_same(G, reference.gravity_vector(q), EXACT, f'G at {q}')
@@ -170,16 +170,15 @@ def test_changed_parameters_and_gravity_match_reference(name):
     rng = np.random.default_rng(3)
     values = {k: float(v) * rng.uniform(0.97, 1.03) for k, v in model.system.parameters.items()}
     gravity = rng.normal(size=3) * 5.0
-    numeric = NumericModel(model, values=values, gravity=gravity, backend='lambda')
+    numeric = compile_model(model, values=values, gravity=gravity, backend='lambda')
     reference = ReferenceModel(model.system, values=values)
     reference.gravity = gravity
     compare(numeric, reference, rng)
-    # set_values on an existing model gives the same as a fresh one.
-    other = NumericModel(model, backend='lambda')
-    other.set_values(values, gravity=gravity)
+    # with_values on an existing model gives the same as a fresh one.
+    other = compile_model(model, backend='lambda').with_values(values, gravity=gravity)
     q, _ = systems.random_state(model, rng)
-    assert_same(other.mass_matrix(q), reference.mass_matrix(q), EXACT, 'M after set_values')
+    assert_same(other.mass_matrix(q), reference.mass_matrix(q), EXACT, 'M after with_values')
     assert_same(other.gravity_vector(q), reference.gravity_vector(q), EXACT,
-                'G after set_values')
+                'G after with_values')
     assert_same(other.stiffness_matrix(), reference.stiffness_matrix(), EXACT,
-                'K after set_values')
+                'K after with_values')

@@ -302,7 +302,7 @@ def _values(model) -> np.ndarray:
 @pytest.fixture
 def c_backend():
     """Skip unless the C backend (the only cached one) is available."""
-    from serialdyn_ros.core.evaluate import available_backends
+    from serialdyn_ros.core.backends import available_backends
     if 'c' not in available_backends():
         pytest.skip('no C compiler: nothing is cached')
 
@@ -310,23 +310,23 @@ def c_backend():
 def test_cache_root_is_private(tmp_path, c_backend):
     """The cache root and its entries are mode 0700; a world-writable root is not trusted."""
     root = tmp_path / 'cache'
-    model = build_model(_system(), cache_dir=str(root))
-    assert model.cache_status == 'stored', model.cache_note
+    report = build_model(_system(), cache_dir=str(root)).report
+    assert report.cache_status == 'stored', report.cache_note
     assert stat.S_IMODE(root.stat().st_mode) == 0o700
     for entry in root.iterdir():
         assert stat.S_IMODE(entry.stat().st_mode) & 0o077 == 0, entry
     os.chmod(root, 0o777)
     key = cache.cache_key(_system(), 'composed', 'c')
     assert cache.load(str(root), key).status != 'hit'
-    again = build_model(_system(), cache_dir=str(root))
-    assert again.cache_status != 'hit', again.cache_note
+    again, report = build_model(_system(), cache_dir=str(root))
+    assert report.cache_status != 'hit', report.cache_note
     assert np.all(np.isfinite(_values(again)))
 
 
 def test_corrupted_entry_is_rebuilt_not_loaded(tmp_path, c_backend):
     """Flipping bytes of the cached library makes a miss: it is rebuilt, then hit."""
     root = tmp_path / 'cache'
-    reference = _values(build_model(_system(), cache_dir=str(root)))
+    reference = _values(build_model(_system(), cache_dir=str(root)).model)
     key = cache.cache_key(_system(), 'composed', 'c')
     library = root / key / cache.LIBRARY
     data = bytearray(library.read_bytes())
@@ -334,10 +334,10 @@ def test_corrupted_entry_is_rebuilt_not_loaded(tmp_path, c_backend):
         data[offset] ^= 0xFF
     library.write_bytes(bytes(data))
     assert cache.load(str(root), key).status != 'hit'
-    model = build_model(_system(), cache_dir=str(root))
-    assert model.cache_status == 'rebuilt', model.cache_note
+    model, report = build_model(_system(), cache_dir=str(root))
+    assert report.cache_status == 'rebuilt', report.cache_note
     np.testing.assert_allclose(_values(model), reference, rtol=1e-12, atol=1e-12)
-    assert build_model(_system(), cache_dir=str(root)).cache_status == 'hit'
+    assert build_model(_system(), cache_dir=str(root)).report.cache_status == 'hit'
 
 
 @pytest.mark.parametrize('how', ['read-only parent', 'parent is a file'])
@@ -352,11 +352,11 @@ def test_unwritable_cache_dir_falls_back_to_memory(tmp_path, c_backend, how):
         parent = tmp_path / 'a_file'
         parent.write_text('not a directory')
     try:
-        model = build_model(_system(), cache_dir=str(parent / 'cache'))
+        model, report = build_model(_system(), cache_dir=str(parent / 'cache'))
     finally:
         if parent.is_dir():
             os.chmod(parent, 0o700)
-    assert model.cache_status == 'unwritable', (model.cache_status, model.cache_note)
-    assert 'cache' in model.cache_note, model.cache_note
-    reference = build_model(_system())
+    assert report.cache_status == 'unwritable', (report.cache_status, report.cache_note)
+    assert 'cache' in report.cache_note, report.cache_note
+    reference = build_model(_system()).model
     np.testing.assert_allclose(_values(model), _values(reference), rtol=1e-12, atol=1e-12)

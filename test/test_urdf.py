@@ -21,7 +21,7 @@ from serialdyn_ros.core.arm import derive_arm
 from serialdyn_ros.core.compose import compose
 from serialdyn_ros.core.description import DescriptionError
 from serialdyn_ros.core.direct import derive_direct
-from serialdyn_ros.core.evaluate import NumericModel
+from serialdyn_ros.core.evaluate import compile_model
 import symengine as se
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -259,7 +259,7 @@ def spinner_model(pin):
 def mobile_ur5():
     """Return the mobile UR5 system and its compiled composed model."""
     system = load(description.read_document(MOBILE_UR5))
-    return system, NumericModel(compose(system), backend=BACKEND)
+    return system, compile_model(compose(system), backend=BACKEND)
 
 
 def test_mobile_ur5_coordinates(mobile_ur5):
@@ -331,7 +331,7 @@ def test_panda_direct_matches_pinocchio(root_link):
     last = system.large_arm.joints[-1].link
     assert last.name == 'panda_link7'
     assert float(last.mass) == pytest.approx(0.735522 + 0.73)   # link7 + hand
-    numeric = NumericModel(derive_direct(system), backend=BACKEND)
+    numeric = compile_model(derive_direct(system), backend=BACKEND)
     text = without(read_text(panda_file), links=('panda_leftfinger', 'panda_rightfinger'),
                    joints=('panda_finger_joint1', 'panda_finger_joint2'))
     panda = pin.buildModelFromXML(text)
@@ -369,7 +369,7 @@ def test_synthetic_large_arm_matches_pinocchio(route):
     root = system.large_arm.joints[0]          # base (2 kg) welded to world: fixed
     assert root.is_fixed and root.link.name == 'world' and float(root.link.mass) == 2.0
     model = compose(system) if route == 'compose' else derive_direct(system)
-    numeric = NumericModel(model, backend=BACKEND)
+    numeric = compile_model(model, backend=BACKEND)
     large = arm_model(pin, without(text, links=('fan',), joints=('fan_joint',)))
     placement = pin.SE3(pin.rpy.rpyToMatrix(*tip['rpy']), np.array(tip['xyz']))
     combined = pin.appendModel(large, spinner_model(pin), large.getFrameId('tcp'), placement)
@@ -384,7 +384,7 @@ def test_synthetic_small_arm_matches_pinocchio():
     document = description.read_document(MOBILE_UR5)
     document['small_arm'] = {'urdf_xml': text, 'root_link': 'base', 'tip_link': 'tcp'}
     system = load(document)
-    numeric = NumericModel(compose(system), backend=BACKEND)
+    numeric = compile_model(compose(system), backend=BACKEND)
     vehicle, mount = vehicle_model(pin, system.parameters)
     # root_link 'base': Pinocchio's root is 'world', so re-root the text at 'base'.
     rerooted = without(text, links=('world', 'fan'), joints=('world_joint', 'fan_joint'))

@@ -45,6 +45,7 @@ from .description import Arm, FlexibleLink, Joint, RigidLink
 from .expressions import symbol
 from .kinematics import beam_tip_transform, joint_motion, origin_transform
 from .modes import beam_constants
+from .derived import DerivedTerms
 from .symbolic import christoffel
 
 GRAVITY = (symbol('gravity_x'), symbol('gravity_y'), symbol('gravity_z'))
@@ -80,13 +81,11 @@ class ArmModel:
     B: se.DenseMatrix
     constants: Mapping[se.Symbol, se.Basic]
     rotating_tip: bool = False
-    _cache: Dict[str, se.DenseMatrix] = field(default_factory=dict, compare=False, repr=False)
+    derived: DerivedTerms = field(default_factory=DerivedTerms, compare=False, repr=False)
 
     def coriolis(self) -> se.DenseMatrix:
         """Return the arm's own Christoffel-form ``C(q, qd)`` (computed once, then kept)."""
-        if 'C' not in self._cache:
-            self._cache['C'] = christoffel(self.M, self.q, self.qd)
-        return self._cache['C']
+        return self.derived.get('coriolis', lambda: christoffel(self.M, self.q, self.qd))
 
     def gravity_potential(self, gravity: Sequence[se.Basic] = GRAVITY) -> se.Basic:
         """Return the gravity potential ``-g . integral r dm``."""

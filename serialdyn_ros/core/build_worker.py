@@ -33,6 +33,7 @@ the parent waits for it in that thread).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import queue
@@ -43,6 +44,7 @@ import sys
 import tempfile
 import threading
 import time
+from types import MappingProxyType
 from typing import Any, Callable, Dict, Mapping, Optional
 
 MODULE = 'serialdyn_ros.core.build_worker'
@@ -185,15 +187,15 @@ def build_in_child(document: Mapping[Any, Any], source: Optional[str], *, system
     it is None or unusable the entry goes to a private temporary directory, removed once
     loaded.  ``system`` is the document's System when the caller has it already.
     ``on_start`` is given the :class:`ChildBuild` (e.g. to kill it from another
-    thread).  Return the :class:`~serialdyn_ros.core.evaluate.NumericModel` with the
-    child's ``cache_status``/``cache_note``/``build_seconds``.  Raise
+    thread).  Return the :class:`~serialdyn_ros.core.pipeline.BuiltModel` (model and
+    report) with the child's ``cache_status``/``cache_note``/``seconds``.  Raise
     :class:`~serialdyn_ros.core.description.DescriptionError` for a bad document,
     :class:`BuildError` when the child failed or was stopped, and ValueError when the C
     backend is not available (nothing can be handed over: build in-process instead).
     """
-    from . import cache, pipeline
+    from . import cache, codegen, pipeline
+    from .backends import resolve_backend
     from .description import system_from_document
-    from .evaluate import resolve_backend
 
     if resolve_backend('auto') != 'c':
         raise ValueError('no working C compiler: a model cannot be built in a child process')
@@ -207,22 +209,24 @@ def build_in_child(document: Mapping[Any, Any], source: Optional[str], *, system
         if on_start is not None:
             on_start(child)
         done = child.wait(timeout, should_stop, progress)
-        key = cache.cache_key(system, method, 'c')
-        if done.get('key') != key:
+        key = str(done.get('key'))
+        keys = [cache.cache_key(system, method, 'c', level)
+                for level in (codegen.OPTIMISATION, codegen.FALLBACK_OPTIMISATION)]
+        if key not in keys:
             raise BuildError('the build process derived another description (cache key '
-                             f'{str(done.get("key"))[:12]}, expected {key[:12]})')
-        model = pipeline.load_model(system, method=method, cache_dir=str(done['cache_dir']))
-        if model is None:
+                             f'{key[:12]}, expected {keys[0][:12]})')
+        built = pipeline.load_model(system, method=method, cache_dir=str(done['cache_dir']))
+        if built is None or built.report.cache_key != key:
             raise BuildError(f'the entry {key[:12]} stored by the build process could not '
                              'be loaded')
     finally:
         shutil.rmtree(private, ignore_errors=True)
     seconds = {k: float(v) for k, v in dict(done.get('seconds') or {}).items()}
-    seconds['load'] = model.build_seconds.get('load', 0.0)
-    model.cache_status = str(done.get('status', 'stored'))
-    model.cache_note = str(done.get('note', ''))
-    model.build_seconds = seconds
-    return model
+    seconds['load'] = built.report.seconds.get('load', 0.0)
+    report = dataclasses.replace(built.report, cache_status=str(done.get('status', 'stored')),
+                                 cache_note=str(done.get('note', '')),
+                                 seconds=MappingProxyType(seconds))
+    return pipeline.BuiltModel(built.model, report)
 
 
 # -- child side -------------------------------------------------------------------------------
@@ -258,35 +262,34 @@ def _build(request: Mapping[str, Any], emit: Callable[[Dict[str, Any]], None]) -
 
     system = system_from_document(request['document'], source=request.get('source'))
     method = str(request.get('method', 'composed'))
-    key = cache.cache_key(system, method, 'c')
 
     def progress(stage: str, seconds: Optional[float]) -> None:
         emit({'event': 'stage', 'stage': stage, 'seconds': seconds})
 
-    def done(target: str, model, status: str, note: str) -> None:
-        emit({'event': 'done', 'key': key, 'cache_dir': target, 'status': status,
-              'note': note, 'seconds': dict(model.build_seconds or {})})
+    def done(target: str, report, status: str, note: str) -> None:
+        emit({'event': 'done', 'key': report.cache_key, 'cache_dir': target,
+              'status': status, 'note': note, 'seconds': dict(report.seconds)})
 
     primary, fallback = request.get('cache_dir'), str(request['fallback_dir'])
     status, note = 'disabled', ''
     if primary:
         problem = cache.prepare_root(str(primary))
         if not problem:
-            model = pipeline.build_model(system, method=method, cache_dir=str(primary),
-                                         backend='c', progress=progress)
-            if model.cache_status in ('hit', 'stored', 'rebuilt', 'kept'):
-                return done(str(primary), model, model.cache_status, model.cache_note)
-            if model.cache_status == 'unsupported':
-                raise BuildError(model.cache_note or 'the C backend failed')
-            status, note = model.cache_status, model.cache_note
+            report = pipeline.build_model(system, method=method, cache_dir=str(primary),
+                                          backend='c', progress=progress).report
+            if report.cache_status in ('hit', 'stored', 'rebuilt', 'kept'):
+                return done(str(primary), report, report.cache_status, report.cache_note)
+            if report.cache_status == 'unsupported':
+                raise BuildError(report.cache_note or 'the C backend failed')
+            status, note = report.cache_status, report.cache_note
         else:
             status, note = 'unwritable', problem
-    model = pipeline.build_model(system, method=method, cache_dir=fallback, backend='c',
-                                 progress=progress)
-    if model.cache_status not in ('stored', 'rebuilt', 'hit'):
+    report = pipeline.build_model(system, method=method, cache_dir=fallback, backend='c',
+                                  progress=progress).report
+    if report.cache_status not in ('stored', 'rebuilt', 'hit'):
         raise BuildError(f'cannot store the model in a private directory: '
-                         f'{model.cache_note or model.cache_status}')
-    done(fallback, model, status, note)
+                         f'{report.cache_note or report.cache_status}')
+    done(fallback, report, status, note)
 
 
 def main() -> int:

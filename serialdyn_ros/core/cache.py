@@ -9,19 +9,27 @@ files).  The key is
 .. math::
 
     \mathrm{key} = \mathrm{SHA256}(\text{description}, \text{method}, \text{backend},
-                   \text{code version}, \text{compiler})
+                   \text{code version}, \text{compiler}, \text{optimisation},
+                   \text{target flags})
 
 where the description is the parsed :class:`~serialdyn_ros.core.description.System` written
 canonically (so comments, key order and the file's path do not matter) and the code
 version hashes the sources of :mod:`serialdyn_ros.core` and the symengine version.
+
+The manifest records how the library was compiled (``compile``: optimisation level, target
+flags, a note when the build degraded) and carries the SHA-256 of its own canonical JSON
+(``manifest_sha256``), so an edited manifest is a miss; its ``info`` is also checked field by
+field against the description (:func:`serialdyn_ros.core.model_info.info_mismatch`).
 
 Nothing read from the cache is evaluated as code or expression text: the manifest is JSON
 whose fields are type-checked, and the library is loaded (ctypes) only when the cache
 directory, the entry and its files are owned by this user, not writable by others, not
 symbolic links, and the library's bytes hash to the manifest's value.  The verified bytes
 are copied to a private temporary file which is what gets loaded, so the checked and the
-loaded file are the same.  Any failed check means a miss: the entry is ignored and rebuilt
-(a foreign-owned entry is never touched).
+loaded file are the same (:mod:`serialdyn_ros.core.backends.c`).  Any failed check means a
+miss: the entry is ignored and rebuilt (a foreign-owned entry is never touched).  Temporary
+``.tmp-<pid>-*`` and ``.trash-<pid>-*`` directories left by a process that died while storing
+are removed the next time a process uses the cache directory.
 
 ====================  ============================================================
 Name                  Meaning
@@ -37,19 +45,21 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import hashlib
+import threading
+import time
 import json
 import os
 import platform
 import shutil
 import stat
 import tempfile
-from typing import Any, Dict, List, Mapping, Optional, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Set, Tuple
 
 import symengine as se
 
 from . import codegen
 
-FORMAT = 'serialdyn_ros-model-cache-1'
+FORMAT = 'serialdyn_ros-model-cache-2'
 MANIFEST = 'manifest.json'
 SOURCE = 'model.c'
 LIBRARY = 'model.so'
@@ -60,7 +70,10 @@ _CORE_DIR = os.path.dirname(os.path.abspath(__file__))
 # The modules whose code decides what a compiled model computes (the description itself is
 # part of the key through its canonical form).
 CODE_FILES = ('arm.py', 'compose.py', 'direct.py', 'kinematics.py', 'modes.py', 'model.py',
-              'symbolic.py', 'expressions.py', 'codegen.py', 'evaluate.py')
+              'symbolic.py', 'expressions.py', 'codegen.py', 'model_info.py',
+              os.path.join('backends', 'c.py'))
+# A temporary directory whose creator is alive is left alone unless it is this old (seconds).
+LEFTOVER_AGE = 3600.0
 
 
 class CacheError(RuntimeError):
@@ -151,11 +164,32 @@ def compiler_identity(compiler: Optional[str] = None) -> str:
     return f'{real}|{info.st_size}|{int(info.st_mtime)}'
 
 
-def cache_key(system, method: str, backend: str) -> str:
-    """Return the key of a compiled model of ``system`` by ``method`` for ``backend``."""
+def cache_key(system, method: str, backend: str,
+              optimisation: str = codegen.OPTIMISATION) -> str:
+    """Return the key of ``system`` by ``method`` for ``backend``, built at ``optimisation``."""
     parts = [FORMAT, description_fingerprint(system), method, backend, code_version(),
-             compiler_identity()]
+             compiler_identity(), optimisation, ' '.join(codegen.TUNING_FLAGS), _cpu_flags()]
     return hashlib.sha256('\n'.join(parts).encode()).hexdigest()
+
+
+def compile_json(result: codegen.CompileResult) -> Dict[str, Any]:
+    """Return the manifest's ``compile`` field for a compile result."""
+    return {'optimisation': result.optimisation, 'flags': list(result.flags),
+            'note': result.note}
+
+
+def compile_result(manifest: Mapping[str, Any]) -> codegen.CompileResult:
+    """Return how an entry's library was compiled, from its (verified) manifest."""
+    doc = manifest['compile']
+    return codegen.CompileResult('', str(doc['optimisation']),
+                                 tuple(str(f) for f in doc['flags']), str(doc['note']))
+
+
+def manifest_digest(doc: Mapping[str, Any]) -> str:
+    """Return the SHA-256 of a manifest's canonical JSON without its own digest field."""
+    body = {k: v for k, v in doc.items() if k != 'manifest_sha256'}
+    return hashlib.sha256(json.dumps(body, sort_keys=True,
+                                     separators=(',', ':')).encode()).hexdigest()
 
 
 # -- trust checks -------------------------------------------------------------------------------
@@ -247,36 +281,96 @@ def read_manifest(entry: str) -> Dict[str, Any]:
         raise CacheError("manifest lacks the files' SHA-256")
     if not _is_hex(doc.get('key')) or not isinstance(doc.get('info'), dict):
         raise CacheError('manifest lacks key or info')
+    if doc.get('manifest_sha256') != manifest_digest(doc):
+        raise CacheError('manifest does not match its SHA-256 (edited?)')
+    built = doc.get('compile')
+    if (not isinstance(built, dict) or not isinstance(built.get('optimisation'), str)
+            or not isinstance(built.get('flags'), list)
+            or not all(isinstance(f, str) for f in built['flags'])
+            or not isinstance(built.get('note'), str)):
+        raise CacheError('manifest lacks how the library was compiled')
     return doc
 
 
 @dataclasses.dataclass
 class Loaded:
-    """Hold the result of a cache look-up."""
+    """Hold the result of a cache look-up (``library``: the verified bytes on a hit)."""
 
     status: str
     note: str = ''
     manifest: Optional[Dict[str, Any]] = None
-    library: Optional[str] = None
+    library: Optional[bytes] = None
 
 
-_PRIVATE_DIR: Optional[str] = None
+_swept: Set[str] = set()
+_swept_lock = threading.Lock()
 
 
-def _private_dir() -> str:
-    global _PRIVATE_DIR
-    if _PRIVATE_DIR is None or not os.path.isdir(_PRIVATE_DIR):
-        import atexit
-        _PRIVATE_DIR = tempfile.mkdtemp(prefix='serialdyn-cache-')
-        atexit.register(shutil.rmtree, _PRIVATE_DIR, ignore_errors=True)
-    return _PRIVATE_DIR
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_leftovers(cache_dir: str) -> List[str]:
+    """
+    Remove temporary ``.tmp-*`` / ``.trash-*`` directories of dead stores; return their names.
+
+    A directory named ``.tmp-<pid>-...`` whose process is gone, or one older than
+    :data:`LEFTOVER_AGE` (or without a pid in its name and older than a minute), is left
+    from an interrupted store.  Only directories owned by this user are touched.
+    """
+    removed = []
+    try:
+        names = os.listdir(cache_dir)
+    except OSError:
+        return removed
+    now = time.time()
+    for name in names:
+        if not name.startswith(('.tmp-', '.trash-')):
+            continue
+        path = os.path.join(cache_dir, name)
+        try:
+            st = os.lstat(path)
+        except OSError:
+            continue
+        if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.geteuid():
+            continue
+        pid_text = name.split('-', 2)[1]
+        age = now - st.st_mtime
+        if not pid_text.isdigit():
+            stale = age > 60.0
+        elif int(pid_text) == os.getpid():
+            stale = False
+        else:
+            stale = not _pid_alive(int(pid_text)) or age > LEFTOVER_AGE
+        if stale:
+            shutil.rmtree(path, ignore_errors=True)
+            if not os.path.lexists(path):
+                removed.append(name)
+    return removed
+
+
+def _sweep_once(cache_dir: str) -> None:
+    """Remove leftovers the first time this process uses ``cache_dir``."""
+    real = os.path.realpath(cache_dir)
+    with _swept_lock:
+        if real in _swept:
+            return
+        _swept.add(real)
+    if _check(cache_dir, 'dir') is None:
+        remove_leftovers(cache_dir)
 
 
 def load(cache_dir: str, key: str) -> Loaded:
     """
     Look ``key`` up in ``cache_dir``.
 
-    Return ``Loaded('hit', manifest=..., library=<private verified copy>)``, or a miss
+    Return ``Loaded('hit', manifest=..., library=<verified bytes>)``, or a miss
     (``absent``, ``invalid``, ``untrusted``, ``unusable``) whose ``note`` says why.
     """
     root_problem = _check(cache_dir, 'dir')
@@ -284,6 +378,7 @@ def load(cache_dir: str, key: str) -> Loaded:
         if not os.path.lexists(cache_dir):
             return Loaded('absent', 'no cache directory yet')
         return Loaded('unusable', f'cache directory {cache_dir} is {root_problem}')
+    _sweep_once(cache_dir)
     entry = os.path.join(cache_dir, key)
     if not os.path.lexists(entry):
         return Loaded('absent', 'no entry')
@@ -302,10 +397,42 @@ def load(cache_dir: str, key: str) -> Loaded:
             raise CacheError('source does not match its SHA-256')
     except (CacheError, OSError, KeyError) as exc:
         return Loaded('invalid', f'entry {key[:12]} ignored: {exc}')
-    fd, copy = tempfile.mkstemp(suffix='.so', dir=_private_dir())
-    with os.fdopen(fd, 'wb') as handle:
-        handle.write(library)
-    return Loaded('hit', f'loaded {key[:12]} from {cache_dir}', manifest, copy)
+    return Loaded('hit', f'loaded {key[:12]} from {cache_dir}', manifest, library)
+
+
+def _valid_entry(entry: str, key: str) -> bool:
+    try:
+        return read_manifest(entry)['key'] == key
+    except (CacheError, OSError):
+        return False
+
+
+def remove_entry(cache_dir: str, key: str) -> bool:
+    """Remove the entry ``key`` if it is ours (a directory, not a link); return True if so."""
+    entry = os.path.join(cache_dir, key)
+    try:
+        st = os.lstat(entry)
+    except OSError:
+        return False
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.geteuid():
+        return False
+    shutil.rmtree(entry, ignore_errors=True)
+    return not os.path.lexists(entry)
+
+
+def _move_aside(cache_dir: str, entry: str) -> str:
+    """Move ``entry`` out of the way and delete it; return why that failed, or ''."""
+    try:
+        trash = tempfile.mkdtemp(prefix=f'.trash-{os.getpid()}-', dir=cache_dir)
+    except OSError as exc:
+        return str(exc.strerror or exc)
+    try:
+        os.rename(entry, os.path.join(trash, 'old'))
+    except OSError as exc:
+        return str(exc.strerror or exc)
+    finally:
+        shutil.rmtree(trash, ignore_errors=True)
+    return ''
 
 
 def store(cache_dir: str, key: str, source: codegen.GeneratedSource, library: str,
@@ -331,7 +458,9 @@ def store(cache_dir: str, key: str, source: codegen.GeneratedSource, library: st
                 timespec='seconds'),
             'files': {SOURCE: hashlib.sha256(text).hexdigest(),
                       LIBRARY: hashlib.sha256(library_bytes).hexdigest()}})
-        tmp = tempfile.mkdtemp(prefix='.tmp-', dir=cache_dir)
+        manifest['manifest_sha256'] = manifest_digest(manifest)
+        _sweep_once(cache_dir)
+        tmp = tempfile.mkdtemp(prefix=f'.tmp-{os.getpid()}-', dir=cache_dir)
         for name, data, mode in ((SOURCE, text, 0o600), (LIBRARY, library_bytes, 0o700),
                                  (MANIFEST, json.dumps(manifest, indent=1).encode(), 0o600)):
             path = os.path.join(tmp, name)
@@ -346,18 +475,22 @@ def store(cache_dir: str, key: str, source: codegen.GeneratedSource, library: st
         if stat.S_ISLNK(st.st_mode) or st.st_uid != os.geteuid():
             shutil.rmtree(tmp, ignore_errors=True)
             return 'untrusted', f'entry {entry} is a link or not ours: left alone'
-        trash = tempfile.mkdtemp(prefix='.trash-', dir=cache_dir)
-        try:
-            os.rename(entry, os.path.join(trash, 'old'))
-        except OSError:
-            pass
-        shutil.rmtree(trash, ignore_errors=True)
+        problem = _move_aside(cache_dir, entry)
+        if problem:
+            shutil.rmtree(tmp, ignore_errors=True)
+            if _valid_entry(entry, key):
+                return 'kept', f'entry {key[:12]} was stored by another process'
+            return 'unwritable', (f'cannot replace the invalid entry {key[:12]} in '
+                                  f'{cache_dir}: {problem}; built in memory')
         status = 'rebuilt'
     try:
         os.rename(tmp, entry)
-    except OSError:
+    except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
-        return 'kept', f'entry {key[:12]} was stored by another process'
+        if _valid_entry(entry, key):
+            return 'kept', f'entry {key[:12]} was stored by another process'
+        return 'unwritable', (f'cannot store entry {key[:12]} in {cache_dir}: '
+                              f'{exc.strerror or exc}; built in memory')
     return status, f'stored {key[:12]} in {cache_dir}'
 
 

@@ -55,7 +55,9 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 import symengine as se
 
 CODEGEN_VERSION = '5'
-COMPILE_FLAGS = ('-O2', '-fPIC', '-fno-math-errno')
+OPTIMISATION = '-O2'
+FALLBACK_OPTIMISATION = '-O0'
+COMPILE_FLAGS = (OPTIMISATION, '-fPIC', '-fno-math-errno')
 LINK_FLAGS = ('-shared', '-fPIC')
 TUNING_FLAGS = ('-march=native', '-pthread')
 
@@ -664,18 +666,36 @@ def _run_compilers(cmds: Sequence[List[str]], compiler: str) -> List[Tuple[int, 
     return results
 
 
-def compile_source(text: str, target: str, compiler: Optional[str] = None) -> str:
+@dataclass(frozen=True)
+class CompileResult:
+    """Say what :func:`compile_source` built: where, at which level, with which flags."""
+
+    path: str
+    optimisation: str
+    flags: Tuple[str, ...]
+    note: str = ''
+
+    @property
+    def degraded(self) -> bool:
+        """Return True when the library was built below the requested level or flags."""
+        return bool(self.note)
+
+
+def compile_source(text: str, target: str, compiler: Optional[str] = None) -> CompileResult:
     """
-    Compile C ``text`` into the shared library ``target`` and return ``target``.
+    Compile C ``text`` into the shared library ``target``; say how in a :class:`CompileResult`.
 
     The two parts of the source (per-state kernels, SIMD batch kernel) are compiled at the
     same time and linked.  Flags that the compiler refuses are dropped one set at a time;
     when optimising takes longer than :data:`COMPILE_TIMEOUT`, ``-O0`` is used instead.
+    Either is reported in the result's ``note`` (empty when the requested level
+    :data:`OPTIMISATION` and :data:`TUNING_FLAGS` were used).
     """
     compiler = compiler or find_compiler()
     if compiler is None:
         raise CodegenError('no C compiler found (set $CC, or install gcc)')
     directory = os.path.dirname(os.path.abspath(target))
+    notes: List[str] = []
     with tempfile.TemporaryDirectory(prefix='serialdyn-cc-', dir=directory) as tmp:
         src = os.path.join(tmp, 'model.c')
         lib = os.path.join(tmp, 'model.so')
@@ -684,7 +704,7 @@ def compile_source(text: str, target: str, compiler: Optional[str] = None) -> st
         errors: List[str] = []
         attempts = [(TUNING_FLAGS + ('-DSD_LIBMVEC',), ('-lmvec',)), (TUNING_FLAGS, ()),
                     (('-pthread',), ()), ((), ())]
-        level = COMPILE_FLAGS[0]
+        level = OPTIMISATION
         for extra, libs in attempts:
             objects = [os.path.join(tmp, f'part{k}.o') for k in (1, 2)]
             while True:
@@ -694,11 +714,13 @@ def compile_source(text: str, target: str, compiler: Optional[str] = None) -> st
                     results = _run_compilers(cmds, compiler)
                     break
                 except CodegenError as exc:
-                    if level == '-O0':
+                    if level == FALLBACK_OPTIMISATION:
                         raise
                     # The optimiser took too long: unoptimised code compiles in seconds.
                     errors.append(str(exc))
-                    level = '-O0'
+                    notes.append(f'built at {FALLBACK_OPTIMISATION} because {OPTIMISATION} '
+                                 f'exceeded {COMPILE_TIMEOUT:.0f} s')
+                    level = FALLBACK_OPTIMISATION
             failed = [(cmd, err) for cmd, (rc, err) in zip(cmds, results) if rc != 0]
             if not failed:
                 link = [compiler, *LINK_FLAGS, *extra, '-o', lib, *objects, *libs, '-lm']
@@ -710,4 +732,8 @@ def compile_source(text: str, target: str, compiler: Optional[str] = None) -> st
         else:
             raise CodegenError(f'compiler {compiler} failed: ' + ' | '.join(errors))
         os.replace(lib, target)
-    return target
+    flags = tuple(f for f in extra if not f.startswith('-D'))
+    if not set(TUNING_FLAGS) <= set(flags):
+        notes.append(f'the compiler refused {" ".join(TUNING_FLAGS)}; built with '
+                     f'{" ".join(flags) or "no tuning flags"}')
+    return CompileResult(target, level, flags, '; '.join(notes))

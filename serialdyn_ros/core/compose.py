@@ -47,7 +47,6 @@ Symbol              Shape       Meaning
 from __future__ import annotations
 
 from dataclasses import dataclass
-import time
 from typing import List, Optional, Sequence, Tuple
 
 import symengine as se
@@ -101,9 +100,7 @@ def mass_moments(model: ArmModel) -> MassMoments:
 
 def arm_moments(model: ArmModel) -> MassMoments:
     """Return the arm's mass moments, computed once per arm model and then kept."""
-    if 'moments' not in model._cache:
-        model._cache['moments'] = mass_moments(model)
-    return model._cache['moments']
+    return model.derived.get('moments', lambda: mass_moments(model))
 
 
 @dataclass(frozen=True)
@@ -124,25 +121,27 @@ class MountDerivatives:
 
 def mount_derivatives(large: ArmModel) -> MountDerivatives:
     """Return the first and second derivatives of the mount frame, computed once per arm."""
-    if 'mount_derivatives' not in large._cache:
-        nL = len(large.q)
-        R_m = large.mount[0:3, 0:3]
-        o_m = large.mount[0:3, 3]
-        o_k = [o_m.diff(x) for x in large.q]
-        R_k = [R_m.diff(x) for x in large.q]
-        o_kk = [[None] * nL for _ in range(nL)]
-        R_kk = [[None] * nL for _ in range(nL)]
-        for k in range(nL):
-            for a in range(k, nL):
-                o_kk[k][a] = o_kk[a][k] = o_k[k].diff(large.q[a])
-                R_kk[k][a] = R_kk[a][k] = R_k[k].diff(large.q[a])
-        large._cache['mount_derivatives'] = MountDerivatives(
-            tuple(o_k), tuple(R_k), tuple(map(tuple, o_kk)), tuple(map(tuple, R_kk)),
-            tuple(not _zero(v) for v in o_k), tuple(not _zero(v) for v in R_k),
-            tuple(tuple(not _zero(v) for v in row) for row in o_kk),
-            tuple(tuple(not _zero(v) for v in row) for row in R_kk),
-            tuple(_flat(v) for v in R_k), tuple(tuple(_flat(v) for v in row) for row in R_kk))
-    return large._cache['mount_derivatives']
+    return large.derived.get('mount_derivatives', lambda: _mount_derivatives(large))
+
+
+def _mount_derivatives(large: ArmModel) -> MountDerivatives:
+    nL = len(large.q)
+    R_m = large.mount[0:3, 0:3]
+    o_m = large.mount[0:3, 3]
+    o_k = [o_m.diff(x) for x in large.q]
+    R_k = [R_m.diff(x) for x in large.q]
+    o_kk = [[None] * nL for _ in range(nL)]
+    R_kk = [[None] * nL for _ in range(nL)]
+    for k in range(nL):
+        for a in range(k, nL):
+            o_kk[k][a] = o_kk[a][k] = o_k[k].diff(large.q[a])
+            R_kk[k][a] = R_kk[a][k] = R_k[k].diff(large.q[a])
+    return MountDerivatives(
+        tuple(o_k), tuple(R_k), tuple(map(tuple, o_kk)), tuple(map(tuple, R_kk)),
+        tuple(not _zero(v) for v in o_k), tuple(not _zero(v) for v in R_k),
+        tuple(tuple(not _zero(v) for v in row) for row in o_kk),
+        tuple(tuple(not _zero(v) for v in row) for row in R_kk),
+        tuple(_flat(v) for v in R_k), tuple(tuple(_flat(v) for v in row) for row in R_kk))
 
 
 def mount_metric(large: ArmModel) -> se.DenseMatrix:
@@ -153,11 +152,10 @@ def mount_metric(large: ArmModel) -> se.DenseMatrix:
     rotates its tip frame by the linearised ``1 + [theta]x``; only then can it be non-zero, and
     only then is it reduced (which would otherwise leave float round-off of decimal angles).
     """
-    if 'mount_metric' not in large._cache:
+    def compute() -> se.DenseMatrix:
         R_m = large.mount[0:3, 0:3]
-        large._cache['mount_metric'] = (reduce_matrix(R_m.T * R_m - se.eye(3))
-                                        if large.rotating_tip else se.zeros(3, 3))
-    return large._cache['mount_metric']
+        return reduce_matrix(R_m.T * R_m - se.eye(3)) if large.rotating_tip else se.zeros(3, 3)
+    return large.derived.get('mount_metric', compute)
 
 
 def _zero(m: se.DenseMatrix) -> bool:
@@ -289,7 +287,6 @@ def compose_models(system: System, large: ArmModel, small: ArmModel,
                    moments: Optional[MassMoments] = None,
                    gravity: Sequence[se.Basic] = GRAVITY) -> SystemModel:
     """Compose the coupled model from the two arms' own models (and the small arm's moments)."""
-    start = time.perf_counter()
     mom = moments if moments is not None else arm_moments(small)
     nL, nS = len(large.q), len(small.q)
     R_m = large.mount[0:3, 0:3]
@@ -367,16 +364,12 @@ def compose_models(system: System, large: ArmModel, small: ArmModel,
         K=block_diagonal(large.K, small.K), G=G, B=block_diagonal(large.B, small.B),
         gravity_potential=potential,
         blocks={'M_L': large.M, 'M_LS': M_LS, 'M_cp': M_cp, 'M_S': M_SS},
-        constants=constants, coriolis_builder=coriolis,
-        derivation_seconds=time.perf_counter() - start)
+        constants=constants, coriolis_builder=coriolis)
 
 
 def compose(system: System) -> SystemModel:
     """Derive each arm's own model and compose the coupled model."""
-    start = time.perf_counter()
     loads = tip_loads(system)
     large = derive_arm(system.large_arm, loads)
     small = derive_arm(system.small_arm, loads)
-    model = compose_models(system, large, small)
-    object.__setattr__(model, 'derivation_seconds', time.perf_counter() - start)
-    return model
+    return compose_models(system, large, small)

@@ -193,11 +193,14 @@ class ComputedTorque:
         self.solver = InverseDynamicsSolver(model.size, self.actuated_index,
                                             model.input_matrix(), max_condition)
 
-    def refresh(self) -> None:
-        """Re-read ``B`` from the model (after ``set_values``)."""
-        self.solver = InverseDynamicsSolver(self.model.size, self.actuated_index,
-                                            self.model.input_matrix(),
-                                            self.solver.max_condition)
+    def use_model(self, model) -> None:
+        """Switch to ``model`` (e.g. from ``with_values``: same coordinates, new ``B``)."""
+        if tuple(model.coordinates) != tuple(self.model.coordinates) or \
+                tuple(model.actuated) != tuple(self.model.actuated):
+            raise ValueError('the new model has other coordinates or actuated joints')
+        self.model = model
+        self.solver = InverseDynamicsSolver(model.size, self.actuated_index,
+                                            model.input_matrix(), self.solver.max_condition)
 
     def efforts(self, q: np.ndarray, qd: np.ndarray, q_desired: np.ndarray,
                 qd_desired: np.ndarray, qdd_desired: np.ndarray) -> InverseDynamics:

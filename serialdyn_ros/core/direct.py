@@ -16,7 +16,6 @@ Symbol              Shape       Meaning
 
 from __future__ import annotations
 
-import time
 
 from .arm import derive_arm, derive_chain
 from .clamped_mass import tip_loads
@@ -27,14 +26,12 @@ from .model import SystemModel
 
 def derive_direct(system: System) -> SystemModel:
     """Derive the coupled model of ``system`` as one chain."""
-    start = time.perf_counter()
     large, small = system.large_arm, system.small_arm
     nL = len(large.coordinate_names)
     loads = tip_loads(system)
     chain = derive_chain('direct', large.joints + small.joints, system.coordinate_names,
                          pre={len(large.joints): origin_transform(large.tip)},
                          tip=origin_transform(small.tip), tip_loads=loads)
-    elapsed = time.perf_counter() - start
     M = chain.M
     large_model = derive_arm(large, loads)
     blocks = {'M_L': large_model.M, 'M_LS': M[0:nL, 0:nL] - large_model.M,
@@ -44,4 +41,4 @@ def derive_direct(system: System) -> SystemModel:
         actuated=chain.joint_coordinates, large_coordinates=large.coordinate_names,
         q=chain.q, qd=chain.qd, M=M, K=chain.K, G=chain.gravity_vector(), B=chain.B,
         gravity_potential=chain.gravity_potential(), blocks=blocks,
-        constants=dict(chain.constants), derivation_seconds=elapsed)
+        constants=dict(chain.constants))

@@ -26,12 +26,13 @@ expressions of the parameters.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Dict, Mapping, Optional, Tuple
+from typing import Callable, Mapping, Optional, Tuple
 
 import symengine as se
 
 from .arm import GRAVITY
 from .damping import damping_expressions
+from .derived import DerivedTerms
 from .description import System
 from .expressions import symbol
 from .symbolic import christoffel
@@ -57,8 +58,7 @@ class SystemModel:
     constants: Mapping[se.Symbol, se.Basic]
     coriolis_builder: Optional[Callable[[], se.DenseMatrix]] = field(
         default=None, compare=False, repr=False)
-    derivation_seconds: float = 0.0
-    _cache: Dict[str, se.DenseMatrix] = field(default_factory=dict, compare=False, repr=False)
+    derived: DerivedTerms = field(default_factory=DerivedTerms, compare=False, repr=False)
 
     @property
     def size(self) -> int:
@@ -82,19 +82,15 @@ class SystemModel:
 
     def coriolis(self) -> se.DenseMatrix:
         """Return ``C(q, qd)`` (computed once, then kept)."""
-        if 'C' not in self._cache:
-            if self.coriolis_builder is not None:
-                self._cache['C'] = self.coriolis_builder()
-            else:
-                self._cache['C'] = christoffel(self.M, self.q, self.qd)
-        return self._cache['C']
+        if self.coriolis_builder is not None:
+            return self.derived.get('coriolis', self.coriolis_builder)
+        return self.derived.get('coriolis', lambda: christoffel(self.M, self.q, self.qd))
 
     @property
     def D(self) -> se.DenseMatrix:
         """Return the constant damping matrix ``D`` (computed once, then kept)."""
-        if 'D' not in self._cache:
-            self._cache['D'] = damping_expressions(self.system, self.coordinates)
-        return self._cache['D']
+        return self.derived.get('damping',
+                                lambda: damping_expressions(self.system, self.coordinates))
 
     def elastic_potential(self) -> se.Basic:
         """Return ``q^T K q / 2``."""

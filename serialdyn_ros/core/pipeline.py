@@ -6,8 +6,26 @@ SymPyBotics' RobotDef -> Dynamics -> codegen pipeline:
 
 .. math::
 
-    \text{System} \xrightarrow{\text{derive}} \text{SystemModel}
+    \text{System} \xrightarrow{\text{symbolic\_model}} \text{SystemModel}
     \xrightarrow{\text{compile}} \text{NumericModel}
+
+=======================================  ==============================================
+Call                                     Returns
+=======================================  ==============================================
+``build_model(system, method=,          ``BuiltModel(model, report)``: a
+cache_dir=, backend=)``                  :class:`~serialdyn_ros.core.evaluate.NumericModel`
+                                         and its :class:`BuildReport`; unpack it as
+                                         ``model, report = build_model(...)``
+``symbolic_model(system, method)``       the symbolic :class:`SystemModel` (derived here,
+                                         each arm's own model reused in memory)
+``derive(system, method)``               the same, derived from scratch
+``load_model(system, method=,           a ``BuiltModel`` from a verified cache entry, or
+cache_dir=)``                            None; never derives (see
+                                         :mod:`serialdyn_ros.core.build_worker`)
+=======================================  ==============================================
+
+``build_model(..., progress=)`` calls ``progress(stage, seconds)`` at the start (``seconds``
+None) and end of each of :data:`STAGES` that runs.
 
 ==================  =============================================================
 Name                Meaning
@@ -19,11 +37,19 @@ Name                Meaning
                     picks the fastest available
 ==================  =============================================================
 
-With a cache directory and the ``c`` backend, a model is looked up by the content hash of
-(description, method, backend, code version); a hit loads the verified compiled library
-without deriving anything, a miss derives, generates C, compiles it and stores the entry.
-A cache directory that cannot be written is not an error: the model is built in memory and
-``NumericModel.cache_status`` / ``cache_note`` say so (the node logs them).
+A numeric model never derives anything by itself: the symbolic model is reached only by
+calling :func:`symbolic_model`.  With a cache directory and the ``c`` backend, a model is
+looked up by the content hash of (description, method, backend, code version, compiler,
+optimisation level, target flags); a hit loads the verified compiled library without
+deriving anything, a miss derives, generates C, compiles it and stores the entry.  A cache
+directory that cannot be written is not an error: the model is built in memory and the
+report's ``cache_status`` / ``cache_note`` say so (the node logs them).
+
+When ``-O2`` does not finish within :data:`~serialdyn_ros.core.codegen.COMPILE_TIMEOUT`
+the library is built at ``-O0``; the report says so (``optimisation``, ``cache_note``:
+"built at -O0 because -O2 exceeded 120 s") and the library is stored under the ``-O0``
+key, never under the ``-O2`` one.  A look-up tries the ``-O2`` key first; a later ``-O2``
+build replaces the ``-O0`` entry.
 
 =================  ====================================================================
 ``cache_status``   Meaning
@@ -34,7 +60,8 @@ A cache directory that cannot be written is not an error: the model is built in 
 ``stored``         built and stored
 ``rebuilt``        an invalid or stale entry of ours was ignored, rebuilt and replaced
 ``kept``           built; another process stored the same entry meanwhile
-``unwritable``     built in memory; the cache directory cannot be created or written
+``unwritable``     built in memory; the cache directory (or an invalid entry in it)
+                   cannot be created, written or replaced
 ``untrusted``      built in memory; the entry or directory is not ours / not private
 =================  ====================================================================
 """
@@ -42,25 +69,68 @@ A cache directory that cannot be written is not an error: the model is built in 
 from __future__ import annotations
 
 from collections import OrderedDict
+from dataclasses import dataclass
 import threading
 import time
-from typing import Callable, Dict, Mapping, Optional, Tuple
+from types import MappingProxyType
+from typing import Any, Dict, Mapping, NamedTuple, Optional, Tuple
 
 from . import cache, codegen
 from .arm import ArmModel, derive_arm
 from .clamped_mass import tip_loads
+from .backends import build_kernels, KernelBuild, load_compiled, Progress, resolve_backend
 from .compose import compose, compose_models
 from .description import Arm, System
 from .direct import derive_direct
-from .evaluate import (available_backends, compile_in_memory, CompiledKernels, model_info,
-                       ModelInfo, NumericModel, parameter_symbols, resolve_backend)
+from .evaluate import NumericModel
 from .model import SystemModel
+from .model_info import info_mismatch, ModelInfo
 
 METHODS = ('composed', 'direct')
+STAGES = ('load', 'derive', 'generate', 'compile', 'store')
+
+
+@dataclass(frozen=True)
+class BuildReport:
+    """Say how :func:`build_model` got its model: cache, timings, backend, optimisation."""
+
+    cache_status: str
+    cache_note: str
+    backend: str
+    method: str
+    seconds: Mapping[str, float]
+    optimisation: str = ''
+    target_flags: Tuple[str, ...] = ()
+    cache_key: str = ''
+
+    @property
+    def derivation_seconds(self) -> float:
+        """Return the seconds spent deriving the symbolic model (0 on a cache hit)."""
+        return float(self.seconds.get('derive', 0.0))
+
+    @property
+    def degraded(self) -> bool:
+        """Return True when the library was built below the requested optimisation."""
+        return bool(self.optimisation) and self.optimisation != codegen.OPTIMISATION
+
+    def to_json(self) -> Dict[str, Any]:
+        """Return a JSON-ready dictionary."""
+        return {'cache_status': self.cache_status, 'cache_note': self.cache_note,
+                'backend': self.backend, 'method': self.method,
+                'seconds': {k: float(v) for k, v in self.seconds.items()},
+                'optimisation': self.optimisation, 'target_flags': list(self.target_flags),
+                'cache_key': self.cache_key}
+
+
+class BuiltModel(NamedTuple):
+    """The result of :func:`build_model`: the numeric model and how it was built."""
+
+    model: NumericModel
+    report: BuildReport
 
 
 def derive(system: System, method: str = 'composed') -> SystemModel:
-    """Derive the symbolic model of ``system`` by the given route."""
+    """Derive the symbolic model of ``system`` by the given route, from scratch."""
     if method == 'composed':
         return compose(system)
     if method == 'direct':
@@ -68,9 +138,9 @@ def derive(system: System, method: str = 'composed') -> SystemModel:
     raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
 
 
-_ARM_MODELS: 'OrderedDict[str, ArmModel]' = OrderedDict()
+_arm_models: 'OrderedDict[str, ArmModel]' = OrderedDict()
 _ARM_MODELS_LIMIT = 16
-_ARM_LOCK = threading.Lock()
+_arm_lock = threading.Lock()
 
 
 def arm_model(arm: Arm, loads: Optional[Mapping[str, Tuple[float, float]]] = None) -> ArmModel:
@@ -83,55 +153,77 @@ def arm_model(arm: Arm, loads: Optional[Mapping[str, Tuple[float, float]]] = Non
     loads = {link: tuple(v) for link, v in (loads or {}).items()
              if link in {joint.link.name for joint in arm.joints}}
     key = cache.description_fingerprint(arm) + repr(sorted(loads.items()))
-    with _ARM_LOCK:
-        found = _ARM_MODELS.get(key)
+    with _arm_lock:
+        found = _arm_models.get(key)
         if found is not None:
-            _ARM_MODELS.move_to_end(key)
+            _arm_models.move_to_end(key)
             return found
     model = derive_arm(arm, loads)
-    with _ARM_LOCK:
-        _ARM_MODELS[key] = model
-        while len(_ARM_MODELS) > _ARM_MODELS_LIMIT:
-            _ARM_MODELS.popitem(last=False)
+    with _arm_lock:
+        _arm_models[key] = model
+        while len(_arm_models) > _ARM_MODELS_LIMIT:
+            _arm_models.popitem(last=False)
     return model
 
 
-def derive_with_cache(system: System, method: str = 'composed') -> SystemModel:
+def symbolic_model(system: System, method: str = 'composed') -> SystemModel:
     """
-    Derive like :func:`derive`, composing from in-memory cached single-arm models.
+    Return the symbolic model of ``system``: the explicit (and only) way to derive one.
 
     The composed route derives each arm once per process (per distinct arm description), so
     a reload that changes only one arm re-derives only that arm and the coupling.
     """
     if method != 'composed':
         return derive(system, method)
-    start = time.perf_counter()
     loads = tip_loads(system)
-    model = compose_models(system, arm_model(system.large_arm, loads),
-                           arm_model(system.small_arm, loads))
-    object.__setattr__(model, 'derivation_seconds', time.perf_counter() - start)
-    return model
+    return compose_models(system, arm_model(system.large_arm, loads),
+                          arm_model(system.small_arm, loads))
 
 
-def _check_info(info: ModelInfo, system: System, method: str) -> None:
-    if info.coordinates != tuple(system.coordinate_names):
-        raise ValueError('cached coordinates differ from the description')
-    if info.parameter_names != tuple(sorted(system.parameters)):
-        raise ValueError('cached parameter names differ from the description')
-    if info.method != method:
-        raise ValueError('cached method differs')
+def _report(status: str, note: str, backend: str, method: str, seconds: Dict[str, float],
+            compiled: Optional[codegen.CompileResult] = None, key: str = '') -> BuildReport:
+    return BuildReport(
+        cache_status=status, cache_note=note, backend=backend, method=method,
+        seconds=MappingProxyType(dict(seconds)),
+        optimisation=compiled.optimisation if compiled is not None else '',
+        target_flags=compiled.flags if compiled is not None else (), cache_key=key)
 
 
 def _from_cache(system: System, method: str, found: cache.Loaded) -> NumericModel:
     info = ModelInfo.from_json(found.manifest['info'])
-    _check_info(info, system, method)
-    kernels = CompiledKernels(found.library, info)
-    return NumericModel(None, _kernels=kernels, _info=info, _system=system)
+    field = info_mismatch(info, system, method)
+    if field:
+        raise ValueError(f'the manifest\'s {field} differs from the description')
+    return NumericModel(load_compiled(found.library, info), info, system)
 
 
-#: ``progress(stage, seconds)`` is told when a stage starts (``seconds`` None) and ends.
-Progress = Callable[[str, Optional[float]], None]
-STAGES = ('load', 'derive', 'generate', 'compile', 'store')
+def _look_up(system: System, method: str, cache_dir: str, seconds: Dict[str, float],
+             start: float) -> Tuple[Optional[BuiltModel], cache.Loaded, str]:
+    """Try the -O2 key, then the -O0 key; return (built or None, the -O2 look-up, note)."""
+    notes = []
+    first: Optional[cache.Loaded] = None
+    for level in (codegen.OPTIMISATION, codegen.FALLBACK_OPTIMISATION):
+        key = cache.cache_key(system, method, 'c', level)
+        found = cache.load(cache_dir, key)
+        if found.status == 'hit':
+            try:
+                numeric = _from_cache(system, method, found)
+            except (ValueError, KeyError, TypeError, OSError, codegen.CodegenError) as exc:
+                found = cache.Loaded('invalid', f'entry {key[:12]} ignored: {exc}')
+            else:
+                seconds['load'] = seconds['total'] = time.perf_counter() - start
+                compiled = cache.compile_result(found.manifest)
+                note = found.note
+                if compiled.note:
+                    note += f' ({compiled.note}; `serialdyn cache clear` retries '\
+                            f'{codegen.OPTIMISATION})'
+                return (BuiltModel(numeric, _report('hit', note, 'c', method, seconds,
+                                                    compiled, key)), found, '')
+        if first is None:
+            first = found
+        if found.status != 'absent':
+            notes.append(found.note)
+    return None, first, '; '.join(notes)
 
 
 def _quiet(stage: str, seconds: Optional[float]) -> None:
@@ -139,35 +231,23 @@ def _quiet(stage: str, seconds: Optional[float]) -> None:
 
 
 def load_model(system: System, *, method: str = 'composed', cache_dir: str,
-               backend: str = 'c') -> Optional[NumericModel]:
+               backend: str = 'c') -> Optional[BuiltModel]:
     """
     Return the model of ``system`` from the cache if it holds a verified entry, else None.
 
     Never derives anything: this is what a process does after another one (see
     :mod:`serialdyn_ros.core.build_worker`) stored the entry.
     """
-    backend = resolve_backend(backend)
-    if backend != 'c':
+    if resolve_backend(backend) != 'c':
         return None
-    start = time.perf_counter()
-    key = cache.cache_key(system, method, backend)
-    found = cache.load(cache_dir, key)
-    if found.status != 'hit':
-        return None
-    try:
-        numeric = _from_cache(system, method, found)
-    except (ValueError, KeyError, TypeError, OSError, codegen.CodegenError):
-        return None
-    numeric.cache_status, numeric.cache_note = 'hit', found.note
-    numeric.build_seconds = {'load': time.perf_counter() - start,
-                             'total': time.perf_counter() - start}
-    return numeric
+    built, _, _ = _look_up(system, method, cache_dir, {}, time.perf_counter())
+    return built
 
 
 def build_model(system: System, *, method: str = 'composed', cache_dir: Optional[str] = None,
-                backend: str = 'auto', progress: Optional[Progress] = None) -> NumericModel:
+                backend: str = 'auto', progress: Optional[Progress] = None) -> BuiltModel:
     """
-    Return a compiled numeric model of ``system`` (derived, or loaded from the cache).
+    Return a compiled numeric model of ``system`` and its :class:`BuildReport`.
 
     ``progress`` (optional) is called at the start (``seconds`` None) and end of each of
     :data:`STAGES` that runs.
@@ -178,76 +258,59 @@ def build_model(system: System, *, method: str = 'composed', cache_dir: Optional
     backend = resolve_backend(backend)
     seconds: Dict[str, float] = {}
     start = time.perf_counter()
-    if cache_dir is None or backend != 'c':
-        progress('derive', None)
-        model = derive_with_cache(system, method)
-        seconds['derive'] = time.perf_counter() - start
-        progress('derive', seconds['derive'])
-        numeric = NumericModel(model, backend=backend)
-        seconds['total'] = time.perf_counter() - start
-        numeric.cache_status = 'disabled' if cache_dir is None else 'unsupported'
-        numeric.cache_note = ('' if cache_dir is None
-                              else f'backend {numeric.backend} has nothing to cache')
-        numeric.build_seconds = seconds
-        return numeric
-
-    progress('load', None)
-    key = cache.cache_key(system, method, backend)
-    found = cache.load(cache_dir, key)
-    note = found.note
-    progress('load', time.perf_counter() - start)
-    if found.status == 'hit':
-        try:
-            numeric = _from_cache(system, method, found)
-        except (ValueError, KeyError, TypeError, OSError, codegen.CodegenError) as exc:
-            found = cache.Loaded('invalid', f'entry {key[:12]} ignored: {exc}')
-            note = found.note
-        else:
-            seconds['load'] = seconds['total'] = time.perf_counter() - start
-            numeric.cache_status, numeric.cache_note = 'hit', note
-            numeric.build_seconds = seconds
-            return numeric
+    found: Optional[cache.Loaded] = None
+    note = ''
+    if cache_dir is not None and backend == 'c':
+        progress('load', None)
+        built, found, note = _look_up(system, method, cache_dir, seconds, start)
+        progress('load', time.perf_counter() - start)
+        if built is not None:
+            return built
 
     mark = time.perf_counter()
     progress('derive', None)
-    model = derive_with_cache(system, method)
+    symbolic = symbolic_model(system, method)
     seconds['derive'] = time.perf_counter() - mark
     progress('derive', seconds['derive'])
-    params, constant_syms = parameter_symbols(model)
-    info = model_info(model, params)
-    try:
-        mark = time.perf_counter()
-        progress('generate', None)
-        source = codegen.generate(model, params, constant_syms)
-        seconds['generate'] = time.perf_counter() - mark
-        progress('generate', seconds['generate'])
-        mark = time.perf_counter()
-        progress('compile', None)
-        library = compile_in_memory(source)
-        seconds['compile'] = time.perf_counter() - mark
-        progress('compile', seconds['compile'])
-        kernels = CompiledKernels(library, info)
-    except codegen.CodegenError as exc:
-        fallback = next(b for b in available_backends() if b != 'c')
-        numeric = NumericModel(model, backend=fallback)
-        numeric.cache_status = 'unsupported'
-        numeric.cache_note = f'C backend failed ({exc}); using {fallback}, nothing cached'
+    build = build_kernels(symbolic, backend, progress)
+    seconds.update(build.seconds)
+    numeric = NumericModel(build.kernels, build.info, system)
+    if cache_dir is None or build.source is None:
         seconds['total'] = time.perf_counter() - start
-        numeric.build_seconds = seconds
-        return numeric
-    numeric = NumericModel(model, _kernels=kernels, _info=info, _system=system)
-    meta = {'backend': 'c', 'info': info.to_json(), 'code_version': cache.code_version(),
-            'seconds': {k: round(v, 4) for k, v in seconds.items()}}
+        if cache_dir is None:
+            status, note = 'disabled', build.note
+        else:
+            status = 'unsupported'
+            note = (build.note + ', nothing cached' if build.note
+                    else f'backend {build.backend} has nothing to cache')
+        return BuiltModel(numeric, _report(status, note, build.backend, method, seconds,
+                                           build.compiled))
     mark = time.perf_counter()
     progress('store', None)
-    status, stored_note = cache.store(cache_dir, key, source, library, meta)
+    report = _store(system, method, cache_dir, build, found, note, seconds, start)
     progress('store', time.perf_counter() - mark)
-    if status == 'stored' and found.status in ('invalid',):
+    return BuiltModel(numeric, report)
+
+
+def _store(system: System, method: str, cache_dir: str, build: KernelBuild,
+           found: cache.Loaded, note: str, seconds: Dict[str, float],
+           start: float) -> BuildReport:
+    """Store freshly built kernels under the key of the level they were built at."""
+    compiled = build.compiled
+    key = cache.cache_key(system, method, 'c', compiled.optimisation)
+    meta = {'backend': 'c', 'info': build.info.to_json(),
+            'code_version': cache.code_version(), 'compile': cache.compile_json(compiled),
+            'seconds': {k: round(v, 4) for k, v in seconds.items()}}
+    status, stored_note = cache.store(cache_dir, key, build.source,
+                                      build.kernels.library.path, meta)
+    if status == 'stored' and found.status == 'invalid':
         status = 'rebuilt'
     if found.status == 'untrusted':
         status = 'untrusted'
-    numeric.cache_status = status
-    numeric.cache_note = '; '.join(n for n in (note, stored_note) if n)
+    if status in ('stored', 'rebuilt') and compiled.optimisation == codegen.OPTIMISATION:
+        # A full -O2 build supersedes a degraded entry of the same description.
+        cache.remove_entry(cache_dir, cache.cache_key(system, method, 'c',
+                                                      codegen.FALLBACK_OPTIMISATION))
+    notes = [n for n in (compiled.note, note, stored_note) if n]
     seconds['total'] = time.perf_counter() - start
-    numeric.build_seconds = seconds
-    return numeric
+    return _report(status, '; '.join(notes), 'c', method, seconds, compiled, key)

@@ -86,22 +86,21 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from serialdyn_ros.core import cache
 from serialdyn_ros.core.control import (
     actuated_indices, broadcast_gains, DEFAULT_MAX_CONDITION, InverseDynamicsSolver,
     reference_acceleration, SingularityError)
 from serialdyn_ros.core.description import DescriptionError, System
 from serialdyn_ros.core.expressions import evaluate
-from serialdyn_ros.core.pipeline import build_model
-from serialdyn_ros.core.queries import DEFAULT_MAX_POINTS
+from serialdyn_ros.core.evaluate import NumericModel
+from serialdyn_ros.core.pipeline import build_model, BuildReport, symbolic_model
 from serialdyn_ros.core.simulate import taylor_prediction
 from serialdyn_ros.core.urdf import is_urdf_text
 from serialdyn_ros.ros.common import (
     ArrayMessage, CHAIN_END_PARAMETERS, default_cache_dir, default_system_file,
     document_hash, events_executor_available, EXECUTORS, load_description, run_node,
     SerializedTemplate, time_to_seconds, TimingStats, usage_text)
-from serialdyn_ros.ros.dynamics_services import DynamicsServices, QueryContext
 from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
-from serialdyn_ros.ros.service_thread import CallbackGroupThread
 
 NODE_NAME = 'dynamics_node'
 USAGE = usage_text(NODE_NAME, (
@@ -160,8 +159,9 @@ def _strings(value: Any, name: str) -> List[str]:
 class Runtime:
     """Hold everything derived from one description; replaced as a whole on reload."""
 
-    def __init__(self, doc: Dict[Any, Any], system: System, model, command_joints: List[str],
-                 load_seconds: float, cache_dir: str) -> None:
+    def __init__(self, doc: Dict[Any, Any], system: System, model: NumericModel,
+                 report: BuildReport, command_joints: List[str], load_seconds: float,
+                 cache_dir: str) -> None:
         """Index the coordinates, preallocate the messages and the merged state."""
         self.doc = doc
         self.system = system
@@ -170,12 +170,11 @@ class Runtime:
         self.loaded_at = time.time()
         self.cache_dir = cache_dir
         self.description_hash = document_hash(doc)
-        symbolic = getattr(model, 'model', None)
-        self.build_seconds = dict(getattr(model, 'build_seconds', None) or {})
-        self.derivation_seconds = float(self.build_seconds.get('derive', getattr(
-            symbolic, 'derivation_seconds', 0.0)) or 0.0)
-        self.cache_status = str(getattr(model, 'cache_status', 'unknown'))
-        self.cache_note = str(getattr(model, 'cache_note', ''))
+        self.report = report
+        self.build_seconds = dict(report.seconds)
+        self.derivation_seconds = report.derivation_seconds
+        self.cache_status = report.cache_status
+        self.cache_note = report.cache_note
         self.coordinates = tuple(model.coordinates)
         self.actuated = tuple(model.actuated)
         n = len(self.coordinates)
@@ -210,9 +209,7 @@ class Runtime:
         self.name_cache: Dict[Tuple[str, ...], Tuple[np.ndarray, np.ndarray]] = {}
         self.reference = ReferenceTracker(self.actuated)
         self.applied = np.zeros(len(self.actuated))
-        new_terms = getattr(model, 'new_terms', None)
-        self._terms = ((new_terms(), new_terms()) if new_terms is not None
-                       else (None, None))
+        self._terms = (model.create_data(), model.create_data())
         self.refresh_constants()
         # preallocated outputs
         n_large, n_small = len(self.large), len(self.small)
@@ -236,19 +233,13 @@ class Runtime:
         """
         Return ``(M, C, G, K q, h, finite)`` at one state, ``h = C qd + K q + G``.
 
-        Uses the model's fused ``evaluate`` into preallocated buffer ``slot`` (0: measured
-        state, 1: predicted state) when it has one (overwritten by the next call).
+        Uses the model's fused ``evaluate`` into preallocated workspace ``slot`` (0: measured
+        state, 1: predicted state), overwritten by the next call.
         """
         out = self._terms[slot]
-        if out is not None:
-            self.model.evaluate(q, qd, out=out)
-            return (out.M, out.C, out.G, out.stiffness_forces, out.tau,
-                    math.isfinite(out.buffer.sum()))
-        M, G = self.model.mass_and_gravity(q)
-        C = self.model.coriolis_matrix(q, qd)
-        Kq = self.K @ q
-        h = C @ qd + Kq + G
-        return M, C, G, Kq, h, math.isfinite(M.sum() + C.sum() + h.sum())
+        self.model.evaluate(q, qd, out=out)
+        return (out.M, out.C, out.G, out.stiffness_forces, out.tau,
+                math.isfinite(out.buffer.sum()))
 
     def refresh_constants(self, max_condition: Optional[float] = None) -> None:
         """Re-read ``K`` and ``B`` after the parameter values changed."""
@@ -475,9 +466,6 @@ class DynamicsNode(Node):
             "time per message) or single_threaded (rclpy's default executor). Read-only.",
             True,
             additional_constraints='one of: ' + ', '.join(EXECUTORS)))
-        self.declare_parameter('max_trajectory_points', DEFAULT_MAX_POINTS, desc(
-            'Most points of one ~/inverse_dynamics request (a longer one is refused).',
-            integer_range=[IntegerRange(from_value=1, to_value=1000000, step=1)]))
         self.declare_parameter('diagnostics_period', 1.0, desc(
             'Seconds between /diagnostics messages. Read-only.', True,
             floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
@@ -624,10 +612,8 @@ class DynamicsNode(Node):
             return f'invalid value: {error}'
         bound = self._max_condition if max_condition is None else max_condition
         model = runtime.model
-        old_values = dict(model.values)
-        old_gravity = np.array(model.gravity, dtype=float)
         try:
-            model.set_values(values, gravity=g)
+            model = model.with_values(values, gravity=g)
             q = runtime.q if runtime.ready else np.zeros(runtime.size)
             M = model.mass_matrix(q)
             eig = np.linalg.eigvalsh(M)
@@ -644,9 +630,8 @@ class DynamicsNode(Node):
                 reason = ''
         except (ValueError, KeyError, ArithmeticError) as error:
             reason = f'invalid value: {error}'
-        if reason or check_only:
-            model.set_values(old_values, gravity=old_gravity)
         if not reason and not check_only:
+            runtime.model = model
             runtime.refresh_constants(bound)
             for warning in set(checked.warnings) - set(system.warnings):
                 self.get_logger().warning(warning)
@@ -741,8 +726,8 @@ class DynamicsNode(Node):
                          else self.get_parameter('small_arm').value)
         cache_dir = self.get_parameter('cache_dir').value
         doc, system = self._load_description(small_arm, CHAIN_END_PARAMETERS)
-        model = build_model(system, cache_dir=cache_dir or None)
-        return Runtime(doc, system, model, self._command_joints,
+        model, report = build_model(system, cache_dir=cache_dir or None)
+        return Runtime(doc, system, model, report, self._command_joints,
                        time.monotonic() - start, cache_dir)
 
     def _create_interfaces(self) -> None:
@@ -788,12 +773,6 @@ class DynamicsNode(Node):
         # the executor time on each of its 1000 wake-ups a second.
         self.create_timer(WATCHDOG_PERIOD, self.timer_callback)
         self._start_worker()
-        # ~/compute_dynamics and ~/inverse_dynamics: services of this node, answered in their
-        # own thread (never on the state path, nor behind a reload).
-        self._query_thread = CallbackGroupThread(self, 'serialdyn-queries')
-        DynamicsServices(self._query_thread.create_service, self._query_context,
-                         self.get_logger())
-        self._query_thread.start()
 
     def _start_worker(self) -> None:
         """Serve ~/reload and ~/export from a helper node spun in its own thread."""
@@ -817,14 +796,6 @@ class DynamicsNode(Node):
                                                name='serialdyn-worker', daemon=True)
         self._worker_thread.start()
 
-    def _query_context(self) -> Optional[QueryContext]:
-        """Return what ~/compute_dynamics and ~/inverse_dynamics answer from now."""
-        rt = self._rt
-        if rt is None:
-            return None
-        return QueryContext(rt.model, rt.solver, self._max_effort,
-                            int(self.get_parameter('max_trajectory_points').value))
-
     def _spin_worker(self) -> None:
         try:
             self._worker_executor.spin()
@@ -834,11 +805,7 @@ class DynamicsNode(Node):
             self.get_logger().error(f'worker thread stopped: {error}')
 
     def destroy_node(self) -> None:
-        """Stop the worker and query threads and the worker node, then destroy this node."""
-        queries = getattr(self, '_query_thread', None)
-        if queries is not None:
-            queries.stop()
-            self._query_thread = None
+        """Stop the worker thread and node, then destroy this node."""
         executor = getattr(self, '_worker_executor', None)
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
@@ -1161,7 +1128,6 @@ class DynamicsNode(Node):
                 hasattr(value, 'tolist') else value
         stats = self._stats.summary()
         elapsed = max(time.monotonic() - self._started, 1e-9)
-        symbolic = getattr(rt.model, 'model', None)
         doc = rt.coordinates_document()
         doc.update({
             'node': self.get_fully_qualified_name(),
@@ -1173,7 +1139,7 @@ class DynamicsNode(Node):
             'model': {
                 'description_sha256': rt.description_hash,
                 'model_hash': _model_hash(rt),
-                'method': getattr(symbolic, 'method', 'composed'),
+                'method': rt.report.method,
                 'backend': rt.model.backend,
                 'cache_status': rt.cache_status,
                 'cache_note': rt.cache_note,
@@ -1383,25 +1349,19 @@ class DynamicsNode(Node):
 
 
 def _model_hash(rt: Runtime) -> Optional[str]:
-    """Return the derived-model cache key of the runtime's system, if available."""
-    try:
-        from serialdyn_ros.core import cache
-        return cache.cache_key(rt.system, 'composed', rt.model.backend)
-    except Exception:  # noqa: B902 - optional information
-        return None
+    """Return the cache key of the runtime's compiled model (or of its system)."""
+    return rt.report.cache_key or cache.cache_key(rt.system, rt.report.method,
+                                                  rt.model.backend)
 
 
 def export_json(model, system: System, terms: Sequence[str], level: str) -> str:
     """
     Return the closed-form ``terms`` as JSON (``serialdyn derive --format json``).
 
-    Use the symbolic model kept by ``model``, or derive it again when the numeric model was
-    loaded from the cache without one.
+    The symbolic model is derived here, explicitly (a cache hit has none): this is the
+    only place the node derives anything after start-up.
     """
-    symbolic = getattr(model, 'model', None)
-    if symbolic is None:
-        from serialdyn_ros.core.pipeline import derive
-        symbolic = derive(system)
+    symbolic = symbolic_model(system, model.info.method)
     try:
         from serialdyn_ros.core import printing
         render = printing.render

@@ -55,7 +55,7 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
                        should_stop: Optional[Callable[[], bool]] = None,
                        on_start: Optional[Callable[[Any], None]] = None):
     """
-    Return the numeric model of ``system`` (cache hit, or built in a child process).
+    Return ``(model, report)`` of ``system`` (cache hit, or built in a child process).
 
     ``document`` is the loaded description (URDF arms expanded) of ``system``;
     ``cache_dir`` '' means no cache; ``timeout`` <= 0 means none, and the timeout message
@@ -68,7 +68,7 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
         found = pipeline.load_model(system, cache_dir=cache_dir)
         if found is not None:
             logger.info(f'{what}: {system.name!r} loaded from the model cache in '
-                        f'{found.build_seconds["load"] * 1e3:.0f} ms')
+                        f'{found.report.seconds["load"] * 1e3:.0f} ms')
             return found
     start = time.monotonic()
     limit = f'{timeout_parameter} = {timeout:g} s' if timeout > 0 else 'no time limit'
@@ -92,7 +92,7 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
             on_start(child)
 
     try:
-        model = build_worker.build_in_child(
+        built = build_worker.build_in_child(
             document, system.source, system=system, cache_dir=cache_dir or None,
             timeout=timeout if timeout > 0 else None, should_stop=should_stop,
             progress=progress, on_start=started)
@@ -108,5 +108,5 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
                        'until the build ends)')
         return pipeline.build_model(system, cache_dir=cache_dir or None, progress=progress)
     logger.info(f'{what}: {system.name!r} built in {time.monotonic() - start:.1f} s '
-                f'({"; ".join(ended)}; cache: {model.cache_status})')
-    return model
+                f'({"; ".join(ended)}; cache: {built.report.cache_status})')
+    return built

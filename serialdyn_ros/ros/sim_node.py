@@ -113,15 +113,14 @@ class SimNode(Node):
                                        self.get_parameter('large_arm').value,
                                        self.get_parameter('small_arm').value)
         cache_dir = self.get_parameter('cache_dir').value
-        model = build_model(system, cache_dir=cache_dir or None)
-        self.model = model
+        model = build_model(system, cache_dir=cache_dir or None).model
         values = {}
         for name in model.parameter_names:
             self.declare_parameter('values.' + name, float(system.parameters[name]), desc(
                 f'Value of the description parameter {name!r} used by the plant.',
                 dynamic=True))
             values[name] = float(self.get_parameter('values.' + name).value)
-        model.set_values(values)
+        self.model = model = model.with_values(values)
         rate = float(self.get_parameter('rate').value)
         max_step = float(self.get_parameter('max_step').value)
         self._max_gap = float(self.get_parameter('max_gap').value)
