@@ -548,6 +548,38 @@ def _plot_output(args: argparse.Namespace, system_name: str) -> Path:
     return output
 
 
+def _modal_figure(args: argparse.Namespace, system):
+    """Return the figure of the modal coordinates of --input and every --compare run."""
+    from .core import plotting
+    if not args.input:
+        raise CliError('--what modal needs --input RUN.json (a record of demo '
+                       '--record-tracking)')
+    runs = [(args.label or Path(args.input).stem, args.input)]
+    for item in args.compare:
+        label, sep, path = item.partition('=')
+        if not sep or not label or not path:
+            raise CliError(f'--compare: expected LABEL=RUN.json, got {item!r}')
+        runs.append((label, path))
+    series = []
+    for label, path in runs:
+        try:
+            document = json.loads(Path(path).read_text(encoding='utf-8'))
+            time, names, positions = plotting.modal_series(document, path)
+        except plotting.TrackingRecordError as error:
+            raise CliError(f'{path!r}: {error}') from None
+        except (OSError, ValueError) as error:
+            raise CliError(f'cannot read {path!r}: {getattr(error, "strerror", None) or error}'
+                           ) from None
+        unknown = [n for n in names if n not in system.coordinate_names]
+        if unknown:
+            raise CliError(f'{path!r}: {", ".join(unknown)} are not coordinates of '
+                           f'{system.name}')
+        series.append((label, time, names, positions))
+    if any(list(s[2]) != list(series[0][2]) for s in series):
+        raise CliError('the runs do not have the same modal coordinates')
+    return plotting.modal_figure(series, title=f'{system.name}: modal coordinates')
+
+
 def command_plot(args: argparse.Namespace) -> int:
     """Draw the mass matrix or a run's tracking as a PNG; print the file written."""
     from .core import plotting
@@ -557,7 +589,11 @@ def command_plot(args: argparse.Namespace) -> int:
         raise CliError(str(error)) from None
     system = load(args.system, args.set if args.what == 'inertia' else None)
     output = _plot_output(args, system.name)
-    if args.what == 'tracking':
+    if (args.compare or args.label) and args.what != 'modal':
+        raise CliError('--compare and --label apply to --what modal only')
+    if args.what == 'modal':
+        figure = _modal_figure(args, system)
+    elif args.what == 'tracking':
         for option, given in (('--q', args.q), ('--set', args.set)):
             if given is not None:
                 raise CliError(f'{option}: applies to --what inertia only')
@@ -737,9 +773,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser('plot', help="draw M and its blocks, or a run's tracking, as a "
                                          'PNG (needs matplotlib)')
     _add_system(p)
-    p.add_argument('--what', choices=('inertia', 'tracking'), default='inertia',
+    p.add_argument('--what', choices=('inertia', 'tracking', 'modal'), default='inertia',
                    help='inertia (default): heat map of M at the state with its blocks; '
-                        'tracking: desired vs measured joints of a run (--input)')
+                        'tracking: desired vs measured joints of a run (--input); modal: '
+                        'the modal coordinates of runs against time (--input, --compare)')
     p.add_argument('--q', nargs='+', metavar='V',
                    help='coordinates, in model order (default zeros; inertia only)')
     p.add_argument('--set', nargs='+', action='append', metavar='NAME=VALUE',
@@ -747,6 +784,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_method(p)
     p.add_argument('--input', metavar='RUN.json',
                    help='tracking record (JSON, see serialdyn_ros.core.plotting)')
+    p.add_argument('--compare', metavar='LABEL=RUN.json', action='append', default=[],
+                   help='modal only: another run on the same axes (repeatable)')
+    p.add_argument('--label', default=None,
+                   help='modal only: the legend label of --input (default its file name)')
     p.add_argument('--output', '-o', metavar='FILE.png',
                    help='PNG file to write (default SYSTEM-WHAT.png here)')
     p.set_defaults(handler=command_plot)

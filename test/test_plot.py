@@ -339,3 +339,39 @@ def test_missing_matplotlib_is_a_clear_error(capsys, tmp_path, monkeypatch):
         plotting.tracking_figure(plotting.record_from_document(_good_document()))
     # writing a record needs no matplotlib
     plotting.write_tracking_record(tmp_path / 'run.json', [0.0], ['a'], [[0.0]], [[0.0]])
+
+
+def _modal_record(path, amplitude):
+    time = np.linspace(0.0, 2.0, 201)
+    joints = np.zeros((time.size, len(MACRO_JOINTS)))
+    modal = np.column_stack([amplitude * np.exp(-time) * np.sin(5 * time),
+                             0.1 * amplitude * np.sin(30 * time)])
+    plotting.write_tracking_record(
+        path, time, MACRO_JOINTS, joints, joints, extra={
+            'modal': {'names': ['ralf_link1_mode1', 'ralf_link2_mode1'],
+                      'positions': modal.tolist()}})
+    return modal
+
+
+def test_cli_modal_png_draws_every_run(mpl, capsys, tmp_path):
+    """--what modal draws each run's modal coordinates, one line per run, from the records."""
+    a, b = tmp_path / 'a.json', tmp_path / 'b.json'
+    first = _modal_record(a, 0.02)
+    second = _modal_record(b, 0.05)
+    out = tmp_path / 'modal.png'
+    status, stdout, err = run(capsys, 'plot', MACRO, '--what', 'modal', '--input', a,
+                              '--label', 'structural', '--compare', f'damped={b}',
+                              '--output', out)
+    assert status == 0, err
+    assert out.read_bytes().startswith(PNG_MAGIC)
+    doc_a = json.loads(a.read_text())
+    figure = cli._modal_figure(cli.build_parser().parse_args(
+        ['plot', MACRO, '--what', 'modal', '--input', str(a), '--label', 'structural',
+         '--compare', f'damped={b}']), cli.load(MACRO))
+    lines = {line.get_gid(): line for axes in figure.axes for line in axes.lines}
+    assert_allclose(lines['modal:structural:ralf_link1_mode1'].get_ydata(), first[:, 0])
+    assert_allclose(lines['modal:damped:ralf_link2_mode1'].get_ydata(), second[:, 1])
+    assert_allclose(lines['modal:damped:ralf_link2_mode1'].get_xdata(), doc_a['time'])
+    status, _, err = run(capsys, 'plot', MACRO, '--what', 'modal', '--input', a,
+                         '--compare', 'nolabel', '--output', out)
+    assert status != 0 and 'LABEL=RUN.json' in err

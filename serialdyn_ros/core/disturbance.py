@@ -103,3 +103,48 @@ def _backend() -> str:
         return 'llvm'
     except (RuntimeError, ValueError, TypeError):
         return 'lambda'
+
+
+class PulseSchedule:
+    """
+    Hold tip wrenches, each active on ``[start, start + duration)``, and integrate across.
+
+    Times are in one time base chosen by the caller (the simulator's stamps).
+    :meth:`advance` splits an integration interval at the pulses' edges and holds, on each
+    piece, the generalized force of the active wrenches at the state where the piece
+    starts (a zero-order hold, like the efforts).
+    """
+
+    def __init__(self, wrench: TipWrench) -> None:
+        """Map wrenches with ``wrench``."""
+        self.wrench = wrench
+        self.pulses: list = []
+
+    def add(self, start: float, duration: float, force: Sequence[float],
+            torque: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+        """Apply ``force``/``torque`` (tip frame) from ``start`` for ``duration`` seconds."""
+        force = np.asarray(force, dtype=float).reshape(3)
+        torque = np.asarray(torque, dtype=float).reshape(3)
+        if not (np.all(np.isfinite(force)) and np.all(np.isfinite(torque))
+                and np.isfinite(start) and duration > 0.0 and np.isfinite(duration)):
+            raise ValueError('a pulse needs a finite wrench, start and a positive duration')
+        self.pulses.append((float(start), float(start + duration), force, torque))
+
+    def advance(self, plant, start: float, duration: float) -> None:
+        """Integrate ``plant`` over ``[start, start + duration]`` with the active pulses."""
+        end = start + duration
+        edges = sorted({t for pulse in self.pulses for t in pulse[:2] if start < t < end})
+        t = start
+        for edge in edges + [end]:
+            active = [p for p in self.pulses if p[0] <= t < p[1]]
+            if active:
+                force = sum(p[2] for p in active)
+                torque = sum(p[3] for p in active)
+                plant.set_external_force(
+                    self.wrench.generalized_force(plant.q, force, torque))
+            else:
+                plant.set_external_force(None)
+            plant.advance(edge - t)
+            t = edge
+        plant.set_external_force(None)
+        self.pulses = [p for p in self.pulses if p[1] > end]

@@ -475,3 +475,50 @@ def tracking_figure(record: TrackingRecord, *, title: Optional[str] = None):
             left.set_title('desired vs measured', fontsize=8)
     figure.suptitle(title or record.title or 'joint tracking', fontsize=11)
     return figure
+
+
+def modal_series(document: Any, where: str) -> Tuple[np.ndarray, Tuple[str, ...], np.ndarray]:
+    """
+    Return ``(time, names, positions)`` of the modal coordinates in a tracking record.
+
+    The record's ``modal`` key (written by ``demo --record-tracking``) holds ``names`` and
+    ``positions`` (one row per sample); :class:`TrackingRecordError` if it is missing or
+    malformed.
+    """
+    record = record_from_document(document)
+    modal = document.get('modal') if isinstance(document, dict) else None
+    if not isinstance(modal, dict):
+        raise TrackingRecordError(f'{where}: no modal coordinates (a record of '
+                                  'demo --record-tracking on a flexible system has them)')
+    names = _names(modal.get('names'), 'modal.names')
+    if not names:
+        raise TrackingRecordError(f'{where}: the system has no modal coordinates')
+    positions = _rows(modal.get('positions'), 'modal.positions', len(record.time), names)
+    return record.time, names, positions
+
+
+def modal_figure(runs: Sequence[Tuple[str, np.ndarray, Sequence[str], np.ndarray]], *,
+                 title: Optional[str] = None):
+    """
+    Return a figure of modal coordinates against time: one row per coordinate, one line
+    per run (``(label, time, names, positions)``; the runs must share the names).
+    """
+    mpl = require_matplotlib()
+    names = list(runs[0][2])
+    figure = _new_figure(mpl, (10.0, 1.0 + 2.2 * len(names)))
+    first = None
+    for k, name in enumerate(names):
+        axes = figure.add_subplot(len(names), 1, k + 1, sharex=first)
+        first = first or axes
+        for label, time, run_names, positions in runs:
+            axes.plot(time, positions[:, list(run_names).index(name)], linewidth=1.0,
+                      label=label, gid=f'modal:{label}:{name}')
+        axes.set_ylabel(name, fontsize=8)
+        axes.grid(True, alpha=0.3)
+        axes.tick_params(labelsize=7)
+        if k == 0:
+            axes.legend(fontsize=7, loc='best')
+        if k == len(names) - 1:
+            axes.set_xlabel('time [s]', fontsize=8)
+    figure.suptitle(title or 'modal coordinates', fontsize=11)
+    return figure

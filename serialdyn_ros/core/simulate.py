@@ -185,6 +185,62 @@ def static_modes(model, q: Sequence[float], tolerance: float = 1e-12,
     raise ValueError('the static deflection did not converge')
 
 
+class StateBound:
+    r"""
+    Bound the state to where the model means something physically.
+
+    A flexible link's tip deflection :math:`|\sum_k \phi_k(1)\, q_{fk}|` must stay within
+    ``max_deflection`` times its length (the assumed-mode model is a small-deflection
+    model: beyond a fraction of the length its numbers describe no beam), and every
+    velocity within ``max_speed`` (rad/s or m/s, modal rates included).
+    """
+
+    def __init__(self, system, coordinates: Sequence[str], values, max_deflection: float = 0.5,
+                 max_speed: float = 1000.0) -> None:
+        """Read each flexible link's length and mode tip values at the parameter ``values``."""
+        from .description import FlexibleLink
+        from .expressions import evaluate
+        from .modes import beam_constants
+        if not (max_deflection > 0.0 and max_speed > 0.0):
+            raise ValueError('max_deflection and max_speed must be positive')
+        self.max_deflection = float(max_deflection)
+        self.max_speed = float(max_speed)
+        self.links = []
+        self.coordinates = tuple(coordinates)
+        index = {name: k for k, name in enumerate(coordinates)}
+        for arm in (system.large_arm, system.small_arm):
+            for joint in arm.joints:
+                link = joint.link
+                if not isinstance(link, FlexibleLink):
+                    continue
+                consts = beam_constants(link)
+                tips = [float(evaluate(_with_constants(t, consts.values), values))
+                        for t in consts.tip]
+                rows = [index[m] for m in link.mode_names]
+                self.links.append((link.name, float(evaluate(link.length, values)),
+                                   np.array(rows), np.array(tips)))
+
+    def problem(self, q: np.ndarray, qd: np.ndarray) -> str:
+        """Return why ``(q, qd)`` is out of bounds, or '' when it is within them."""
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+            return 'the state is not finite'
+        fastest = int(np.argmax(np.abs(qd)))
+        if abs(qd[fastest]) > self.max_speed:
+            return (f'velocity {qd[fastest]:.4g} of {self.coordinates[fastest]} beyond '
+                    f'max_speed {self.max_speed:g}')
+        for name, length, rows, tips in self.links:
+            deflection = float(tips @ q[rows])
+            if abs(deflection) > self.max_deflection * length:
+                return (f'tip deflection {deflection:.4g} m of {name} beyond max_deflection '
+                        f'{self.max_deflection:g} x its length {length:g} m')
+        return ''
+
+
+def _with_constants(expr, constants):
+    """Return ``expr`` with the beam-constant symbols replaced by their values."""
+    return expr.subs(constants) if hasattr(expr, 'subs') else expr
+
+
 def _vector(values: Sequence[float], size: int, name: str) -> np.ndarray:
     arr = np.asarray(values, dtype=float).reshape(-1)
     if arr.size != size:

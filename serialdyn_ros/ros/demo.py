@@ -24,7 +24,12 @@ This process monitors the loop: it samples the reference it sees at every ``join
 stamp, prints the tracking error once a second and, at the end, a summary (RMS error per
 joint, update rate, compute time p50/p99 from ``/dynamics_node/describe``).  Exit code 0 on
 success (also when interrupted: Ctrl-C ends the run early with the summary so far), 1 if a
-process failed, 2 if ``--max-rms`` was exceeded or for bad arguments (one error line).
+process failed (also when ``sim_node`` stops because its state left its physical bound),
+2 if ``--max-rms`` was exceeded or for bad arguments (one error line), 3 if the tracking
+diverged (``--diverged``).  ``--damping``, ``--impulse`` and the divergence check are
+described in :mod:`serialdyn_ros.ros.demo_vibration`; the tracking record then also holds
+the modal coordinates (``modal``: names and positions per sample) and the applied efforts
+of the joints (``efforts``, from ``joint_states``).
 
 ``--record-tracking FILE.json`` writes every tracked sample as a tracking record
 (:mod:`serialdyn_ros.core.plotting`: time since the start of tracking, desired and measured
@@ -43,7 +48,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 from pathlib import Path
 import signal
@@ -68,9 +72,12 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from serialdyn_ros.core.description import DescriptionError
-from serialdyn_ros.core.plotting import TrackingRecordError, write_tracking_record
 from serialdyn_ros.ros.common import (
     config_path, CONFIGS, load_description, OneLineArgumentParser, time_to_seconds)
+from serialdyn_ros.ros.demo_report import close_recording, summary
+from serialdyn_ros.ros.demo_vibration import (
+    damping_arguments, DEFAULT_DIVERGED, diverged, DIVERGED_EXIT, IMPULSE_DURATION,
+    ImpulseSender, parse_impulse)
 from serialdyn_ros.ros.record import (
     DefinitionError, RecordingUnavailable, require_mcap, TopicRecorder)
 from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
@@ -103,6 +110,7 @@ RECORDED_TOPICS = (
     ('/dynamics_node/coriolis', Float64MultiArray, _STREAM),
     ('/dynamics_node/gravity', Float64MultiArray, _STREAM),
     ('/dynamics_node/stiffness_forces', Float64MultiArray, _STREAM),
+    ('/dynamics_node/damping_forces', Float64MultiArray, _STREAM),
     ('/dynamics_node/coupling/inertia_load', Float64MultiArray, _STREAM),
     ('/dynamics_node/coupling/inertia_coupling', Float64MultiArray, _STREAM),
     ('/dynamics_node/coordinates', String, _LATCHED),
@@ -113,7 +121,8 @@ CLOCK_TOPIC = ('/clock', Clock, _STREAM)
 #: The dynamics node's term topics, left out by ``--mcap-no-terms``.
 TERM_TOPICS = frozenset(
     f'/dynamics_node/{name}' for name in (
-        'inertia', 'coriolis', 'gravity', 'stiffness_forces', 'coupling/inertia_load',
+        'inertia', 'coriolis', 'gravity', 'stiffness_forces', 'damping_forces',
+        'coupling/inertia_load',
         'coupling/inertia_coupling'))
 
 
@@ -150,6 +159,16 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
                              'half a period in lockstep, 0 with --realtime)')
     parser.add_argument('--max-rms', type=float, default=None,
                         help='exit with code 2 if any joint RMS error exceeds this')
+    parser.add_argument('--diverged', type=float, default=DEFAULT_DIVERGED,
+                        help='stop with exit code 3 when a one-second RMS joint error '
+                             f'exceeds this (rad or m, default {DEFAULT_DIVERGED:g})')
+    parser.add_argument('--damping', action='store_true',
+                        help="damp the large arm's modes through the small arm "
+                             '(vibration_damping of the dynamics node, documented defaults)')
+    parser.add_argument('--impulse', metavar='T,FX,FY,FZ', default=None,
+                        help="a 10 ms force pulse (N, large arm's tip frame) T s after the "
+                             'start of tracking; without --amplitude the reference holds '
+                             'the initial pose')
     parser.add_argument('--json', default=None,
                         help='also write the summary as JSON to this file')
     parser.add_argument('--record-tracking', metavar='FILE.json', default=None,
@@ -176,6 +195,13 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
         parser.error('--domain-id must be in 0..232')
     if args.mcap_no_terms and args.mcap is None:
         parser.error('--mcap-no-terms applies to --mcap only')
+    if args.impulse is not None:
+        try:
+            args.impulse = parse_impulse(args.impulse)
+        except ValueError as error:
+            parser.error(f'--impulse: {error}')
+    if not args.diverged > 0.0:
+        parser.error('--diverged must be positive')
     return args
 
 
@@ -209,6 +235,8 @@ class Monitor(Node):
         self.diagnostics: Dict[str, Dict[str, str]] = {}
         self._index: Optional[np.ndarray] = None
         self._modal: Optional[np.ndarray] = None
+        self.modal_names: List[str] = []
+        self.impulse: Optional[ImpulseSender] = None
         self.create_subscription(JointState, 'joint_states', self.joint_states_callback,
                                  qos_profile_sensor_data)
         self.create_subscription(JointTrajectory, '/dynamics_node/reference',
@@ -246,6 +274,7 @@ class Monitor(Node):
             self._index = np.array([names.index(j) for j in self.joints])
             self._modal = np.array([i for i, n in enumerate(names) if n not in self.joints],
                                    dtype=int)
+            self.modal_names = [names[i] for i in self._modal]
         if not self.reference_seen or self.frozen:
             return
         q = np.asarray(msg.position, dtype=float)
@@ -259,7 +288,9 @@ class Monitor(Node):
         measured = q[self._index]
         error = measured - desired
         if self.samples is not None:
-            self.samples.append((stamp, desired, measured))
+            effort = np.asarray(msg.effort, dtype=float)
+            applied = effort[self._index] if effort.size == q.size else np.zeros(measured.size)
+            self.samples.append((stamp, desired, measured, q[self._modal], applied))
         self.sum_sq += error * error
         self.window_sq += error * error
         self.window_max = np.maximum(self.window_max, np.abs(error))
@@ -380,15 +411,19 @@ def run(args: argparse.Namespace) -> int:
                       '-p', f'use_sim_time:={"false" if args.realtime else "true"}']
     if args.amplitude is not None:
         reference_args += ['-p', f'amplitude:=[{float(args.amplitude)}]']
+    elif args.impulse is not None:
+        reference_args += ['-p', 'amplitude:=[0.0]']     # hold the initial pose
     prediction = args.prediction
     if prediction is None:
         prediction = 0.0 if args.realtime else 0.5 / args.rate
     commands = {
         'dynamics_node': ['--ros-args', *common, '-p', f'kp:=[{float(kp)}]',
                           '-p', f'kd:=[{float(kd)}]',
-                          '-p', f'prediction_time:={float(prediction)}'],
+                          '-p', f'prediction_time:={float(prediction)}',
+                          *(damping_arguments() if args.damping else [])],
         'sim_node': ['--ros-args', *common, '-p', f'rate:={float(args.rate)}',
                      '-p', f'max_step:={preset["max_step"]}',
+                     '-p', f'disturbance_duration:={IMPULSE_DURATION}',
                      '-p', f'lockstep:={"false" if args.realtime else "true"}',
                      '-p', f'publish_clock:={"false" if args.realtime else "true"}',
                      '-r', '~/commands:=/dynamics_node/commands',
@@ -396,10 +431,12 @@ def run(args: argparse.Namespace) -> int:
         'reference_node': reference_args,
     }
     mode = 'free-running' if args.realtime else 'lockstep'
-    if args.realtime and system.large_arm.modal_names + system.small_arm.modal_names:
-        print('[demo] warning: free-running with flexible links: the exact inverse dynamics '
-              'of undamped modes is not robust to the transport delay and the zero-order '
-              'hold (the modes can grow); prefer the default lockstep mode', file=sys.stderr)
+    if args.realtime and not args.damping and \
+            system.large_arm.modal_names + system.small_arm.modal_names:
+        print('[demo] warning: free-running with flexible links and no --damping: the exact '
+              'inverse dynamics pumps energy into the lightly damped modes in proportion to '
+              'the transport delay (see serialdyn_ros.core.vibration); use --damping',
+              file=sys.stderr)
     print(f'[demo] {system.name}: joints {", ".join(joints)}; kp={kp:g} kd={kd:g}, '
           f'prediction {prediction * 1e3:g} ms; sim {args.rate:g} Hz {mode}; '
           f'logs in {log_dir}', flush=True)
@@ -412,6 +449,8 @@ def run(args: argparse.Namespace) -> int:
         monitor.keep_samples(
             f'{system.name}: demo tracking, {mode}, kp={kp:g} kd={kd:g}, sim {args.rate:g} Hz',
             ['m' if types[j] == 'prismatic' else 'rad' for j in joints])
+    if args.impulse is not None:
+        monitor.impulse = ImpulseSender(monitor, args.impulse)
     executor = SingleThreadedExecutor()
     executor.add_node(monitor)
     recorder: Optional[TopicRecorder] = None
@@ -442,11 +481,11 @@ def run(args: argparse.Namespace) -> int:
         print('[demo] interrupted', flush=True)
         code = 0
         if monitor.started is not None and monitor.count:
-            _summary(args, monitor, None, joints, monitor.units,
-                     time.monotonic() - monitor.started)
+            summary(args, monitor, None, joints, monitor.units,
+                    time.monotonic() - monitor.started, _describe)
     finally:
         if recorder is not None:
-            code = _close_recording(recorder, args.mcap) or code
+            code = close_recording(recorder, args.mcap) or code
         codes = _stop(processes)
         bad = {n: c for n, c in codes.items() if c not in (0, None)}
         if bad and code == 0:
@@ -457,21 +496,6 @@ def run(args: argparse.Namespace) -> int:
         monitor.destroy_node()
         rclpy.try_shutdown()
     return code
-
-
-def _close_recording(recorder: TopicRecorder, path: str) -> int:
-    """Finish the MCAP file and print what it holds; return 1 if it could not be written."""
-    try:
-        recorder.close()
-    except OSError as error:
-        print(f'[demo] error: --mcap: cannot finish {path!r}: {error.strerror or error}',
-              file=sys.stderr)
-        return 1
-    counts = recorder.counts
-    print(f'[demo] recorded {sum(counts.values())} messages on '
-          f'{sum(1 for c in counts.values() if c)} topics to {path} '
-          f'({counts.get("/joint_states", 0)} joint_states)', flush=True)
-    return 0
 
 
 def _failed(processes: Dict[str, subprocess.Popen], log_dir: Path) -> Optional[str]:
@@ -556,6 +580,12 @@ def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir
         if failure:
             print(f'[demo] error: {failure}', file=sys.stderr)
             return 1
+        sender = monitor.impulse
+        if sender is not None and sender.sent_at is None and monitor.first_stamp is not None \
+                and sender.ready():
+            at = sender.send(monitor.first_stamp)
+            print(f'[demo] impulse {sender.impulse[1:]} N (tip frame) for '
+                  f'{IMPULSE_DURATION * 1e3:g} ms at stamp {at:.3f} s', flush=True)
         if time.monotonic() >= next_print:
             next_print += 1.0
             rms, peak = monitor.take_window()
@@ -568,76 +598,14 @@ def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir
             print(f'[demo] t={simulated:5.1f} s  ' + '  '.join(parts)
                   + f'  | {controller.get("update_rate_hz", "?")} Hz, compute p50 '
                   f'{controller.get("compute_ms_p50", "?")} ms', flush=True)
-    return _summary(args, monitor, executor, joints, units, time.monotonic() - start)
-
-
-def _summary(args, monitor: Monitor, executor, joints, units, wall: float) -> int:
-    # the summary covers the tracked span: nothing more accumulates while it is made
-    monitor.frozen = True
-    rms = monitor.rms()
-    elapsed = monitor.last_stamp - (monitor.first_stamp or monitor.last_stamp)
-    described = (_describe(monitor, executor, timeout=10.0) if executor is not None
-                 else None) or {}
-    stats = described.get('statistics', {})
-    compute = stats.get('compute_ms', {})
-    updates = stats.get('updates')
-    update_rate = ((updates - monitor.updates_at_start) / wall
-                   if isinstance(updates, int) and wall > 0 else None)
-    rate = monitor.count / wall if wall > 0 else 0.0
-    print(f'[demo] summary over {elapsed:.1f} s simulated in {wall:.1f} s '
-          f'({monitor.count} joint_states, {rate:.0f} Hz of wall time at the monitor):')
-    for j, r, (u, s) in zip(joints, rms, units):
-        print(f'[demo]   {j:<20s} RMS error {r * s:10.4g} {u}')
-    if monitor.max_modal > 0.0:
-        print(f'[demo]   largest modal coordinate |q_f| {monitor.max_modal:.4g}')
-    print(f'[demo]   dynamics_node: {_fmt(update_rate)} updates/s while tracking '
-          f'({updates} in all), compute time per update p50 {_fmt(compute.get("p50_ms"))} '
-          f'ms, p99 {_fmt(compute.get("p99_ms"))} ms, max {_fmt(compute.get("max_ms"))} ms',
-          flush=True)
-    summary = {'config': args.config, 'duration': elapsed, 'wall_seconds': wall,
-               'samples': monitor.count,
-               'monitor_rate_hz': rate,
-               'rms': {j: float(r) for j, r in zip(joints, rms)},
-               'max_modal': monitor.max_modal, 'update_rate_hz': update_rate,
-               'windows': monitor.windows,
-               'dynamics_node': stats}
-    if args.json:
-        Path(args.json).write_text(json.dumps(summary, indent=1))
-    if not monitor.count or not np.all(np.isfinite(rms)):
-        print('[demo] error: no valid tracking samples', file=sys.stderr)
-        return 1
-    if args.record_tracking and not _write_tracking(args.record_tracking, monitor, joints,
-                                                    args.config):
-        return 1
-    if args.max_rms is not None and float(np.max(rms)) > args.max_rms:
-        print(f'[demo] error: RMS error {float(np.max(rms)):.4g} > --max-rms {args.max_rms}',
-              file=sys.stderr)
-        return 2
-    return 0
-
-
-def _write_tracking(path: str, monitor: Monitor, joints: Sequence[str], config: str) -> bool:
-    """Write the tracked samples as a tracking record; return whether it was written."""
-    stamps = np.array([sample[0] for sample in monitor.samples])
-    origin = float(monitor.first_stamp if monitor.first_stamp is not None else stamps[0])
-    try:
-        write_tracking_record(
-            path, stamps - origin, joints, [sample[1] for sample in monitor.samples],
-            [sample[2] for sample in monitor.samples], units=monitor.record_units,
-            title=monitor.record_title, extra={'stamp_origin': origin})
-    except (OSError, TrackingRecordError) as error:
-        print(f'[demo] error: --record-tracking: cannot write {path!r}: '
-              f'{getattr(error, "strerror", None) or error}', file=sys.stderr)
-        return False
-    print(f'[demo] tracking record of {len(stamps)} samples in {path} '
-          f'(serialdyn plot {config} --what tracking --input {path})', flush=True)
-    return True
-
-
-def _fmt(value) -> str:
-    if isinstance(value, (int, float)) and math.isfinite(value):
-        return f'{value:.3g}'
-    return '?'
+            problem = diverged(rms, args.diverged, joints)
+            if problem:
+                print(f'[demo] error: {problem}', file=sys.stderr)
+                summary(args, monitor, executor, joints, units, time.monotonic() - start,
+                        _describe)
+                return DIVERGED_EXIT
+    return summary(args, monitor, executor, joints, units, time.monotonic() - start,
+                        _describe)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

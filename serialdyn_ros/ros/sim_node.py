@@ -33,6 +33,20 @@ Two timing modes:
 With ``hold_until_command`` the plant is held still (state published, not integrated) until
 the first command arrives, so that a controller starting later finds it where it started.
 With ``start_at_rest`` the modal coordinates start at their static deflection under gravity.
+A late command is superseded by a newer one (``~/commands`` keeps only the latest), as an
+effort controller's command buffer does.
+
+Disturbances: ``~/disturbance`` (``geometry_msgs/WrenchStamped``, force in N and torque in
+N m in the large arm's tip frame, the frame the small arm is mounted on) is applied from
+``header.stamp`` (in the time base of the published stamps; 0 = on receipt) for
+``disturbance_duration`` seconds, mapped to generalized forces through the tip Jacobians
+(modal rows included, :mod:`serialdyn_ros.core.disturbance`; derived when the first one
+arrives, so stamp it a second or so ahead).
+
+Physical bound: when a flexible link's tip deflection exceeds ``max_deflection`` times its
+length, or a velocity exceeds ``max_speed`` (:class:`serialdyn_ros.core.simulate.StateBound`),
+the node logs a fatal error naming the coordinate and exits with code 1: the model means
+nothing there, and a diverging loop must not look like a running one.
 """
 
 from __future__ import annotations
@@ -47,12 +61,14 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from geometry_msgs.msg import WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from serialdyn_ros.core.pipeline import build_model
-from serialdyn_ros.core.simulate import Plant, static_modes
+from serialdyn_ros.core.disturbance import PulseSchedule, TipWrench
+from serialdyn_ros.core.simulate import Plant, StateBound, static_modes
 from serialdyn_ros.ros.common import (
     default_cache_dir, default_system_file, load_description, run_node, usage_text)
 
@@ -109,6 +125,13 @@ class SimNode(Node):
             'Lockstep: publish the simulated time on /clock (for use_sim_time nodes).'))
         self.declare_parameter('clock_period', 0.005, desc(
             'Lockstep: simulated seconds between /clock messages.'))
+        self.declare_parameter('disturbance_duration', 0.01, desc(
+            'Seconds a ~/disturbance wrench acts from its header.stamp.'))
+        self.declare_parameter('max_deflection', 0.5, desc(
+            'Stop (exit 1) when a flexible link tip deflects beyond this fraction of its '
+            'length.'))
+        self.declare_parameter('max_speed', 1000.0, desc(
+            'Stop (exit 1) when a velocity exceeds this (rad/s, m/s, modal rates).'))
         doc, system = load_description(self.get_parameter('system_file').value,
                                        self.get_parameter('large_arm').value,
                                        self.get_parameter('small_arm').value)
@@ -134,6 +157,14 @@ class SimNode(Node):
         if self.get_parameter('start_at_rest').value:
             q0 = static_modes(model, q0)
         self.plant = Plant(model, q0, None, max_step)
+        self._bound = StateBound(system, model.coordinates, values,
+                                 float(self.get_parameter('max_deflection').value),
+                                 float(self.get_parameter('max_speed').value))
+        self._disturbance_duration = float(self.get_parameter('disturbance_duration').value)
+        if not self._disturbance_duration > 0.0:
+            raise ValueError('disturbance_duration must be positive')
+        self._system, self._values = system, values
+        self._pulses: Optional[PulseSchedule] = None     # built on the first disturbance
         commands = list(self.get_parameter('command_joints').value) or list(model.actuated)
         unknown = [j for j in commands if j not in model.actuated]
         if unknown or len(set(commands)) != len(commands):
@@ -154,7 +185,12 @@ class SimNode(Node):
         qos = QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE)
         self._pub = self.create_publisher(JointState, 'joint_states', qos)
-        self.create_subscription(Float64MultiArray, '~/commands', self.commands_callback, qos)
+        latest = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                            reliability=ReliabilityPolicy.RELIABLE)
+        self.create_subscription(Float64MultiArray, '~/commands', self.commands_callback,
+                                 latest)
+        self.create_subscription(WrenchStamped, '~/disturbance', self.disturbance_callback,
+                                 qos)
         self._bad_commands = 0
         self._overruns = 0
         self._missed = 0
@@ -202,6 +238,34 @@ class SimNode(Node):
             self._advance_to(now)
         self._tau[self._command_index] = data
         self.plant.set_efforts(self._tau)
+
+    def disturbance_callback(self, msg: WrenchStamped) -> None:
+        """Schedule a tip wrench from its stamp (0: now) for ``disturbance_duration``."""
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        start = stamp if stamp > 0.0 else self._stamp_now()
+        f, m = msg.wrench.force, msg.wrench.torque
+        if self._pulses is None:
+            began = time.monotonic()
+            self._pulses = PulseSchedule(TipWrench(self._system, self.model.coordinates,
+                                                   self._values))
+            self.get_logger().info(f'tip Jacobians derived in {time.monotonic() - began:.2f} s')
+        try:
+            self._pulses.add(start, self._disturbance_duration, (f.x, f.y, f.z),
+                             (m.x, m.y, m.z))
+        except ValueError as error:
+            self.get_logger().warning(f'ignored a disturbance: {error}',
+                                      throttle_duration_sec=5.0)
+            return
+        self.get_logger().info(
+            f'disturbance at {start:.3f} s for {self._disturbance_duration:g} s: force '
+            f'[{f.x:g}, {f.y:g}, {f.z:g}] N, torque [{m.x:g}, {m.y:g}, {m.z:g}] N m '
+            '(tip frame)')
+
+    def _stamp_now(self) -> float:
+        """Return the stamp time of the plant's current state."""
+        if self._lockstep:
+            return self.plant.time + self._offset
+        return self._clock_seconds() - (time.monotonic() - self._last)
 
     def efforts_callback(self, msg: JointState) -> None:
         """Lockstep: take the efforts stamped with the last published state, then step."""
@@ -253,22 +317,33 @@ class SimNode(Node):
     def _clock_seconds(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _integrate(self, duration: float) -> None:
+    def _integrate(self, duration: float, start: float) -> None:
+        """Integrate ``duration`` seconds from the stamp time ``start`` (pulses included)."""
         try:
-            self.plant.advance(duration)
+            if self._pulses is not None and self._pulses.pulses:
+                self._pulses.advance(self.plant, start, duration)
+            else:
+                self.plant.advance(duration)
         except FloatingPointError as error:
             self.get_logger().fatal(f'{error}; stopping the simulation')
             raise SystemExit(1) from None
+        problem = self._bound.problem(self.plant.q, self.plant.qd)
+        if problem:
+            self.get_logger().fatal(
+                f'the simulation left its physical bound at t={self.plant.time:.3f} s: '
+                f'{problem} (the loop diverged); stopping the simulation')
+            raise SystemExit(1)
 
     def _advance_to(self, now: float) -> None:
+        start = self._stamp_now()
         elapsed, self._last = now - self._last, now
         if elapsed > self._max_gap:
             self._overruns += 1
             elapsed = self._max_gap
-        self._integrate(elapsed)
+        self._integrate(elapsed, start)
 
     def _step(self) -> None:
-        self._integrate(self._period)
+        self._integrate(self._period, self.plant.time + self._offset)
         self._publish_lockstep()
         if self._clock_pub is not None and self.plant.time >= self._next_clock:
             self._next_clock = self.plant.time + self._clock_period
