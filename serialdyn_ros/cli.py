@@ -798,6 +798,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='model cache directory (default $SERIALDYN_CACHE_DIR)')
     p.set_defaults(handler=command_cache)
 
+    from .ros.call import add_parser as add_call_parser  # rclpy is imported only by a call
+    add_call_parser(commands)
+
     commands.add_parser('bench', help='run the benchmarks (source tree only; the '
                                       'arguments go to python -m bench.run)', add_help=False)
     return parser

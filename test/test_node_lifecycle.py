@@ -14,8 +14,7 @@ Process lifecycle of the installed ``dynamics_node``: start-up, reloads, service
   node).
 """
 
-import json
-from pathlib import Path
+import os
 import re
 import shutil
 import signal
@@ -26,14 +25,11 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-from std_srvs.srv import Trigger
-import yaml
 
 import ros_helpers
-from ros_helpers import Process, RosClient, wait_until
+from ros_helpers import Process, RosClient
 from serialdyn_ros.core.description import system_from_document
 from serialdyn_ros.core.pipeline import build_model
-from systems import random_rigid_text
 
 pytestmark = pytest.mark.integration
 
@@ -41,9 +37,7 @@ NODE = '/dynamics_node'
 JOINTS = ('base_x', 'base_y', 'base_yaw', 'shoulder_yaw', 'shoulder_pitch', 'elbow')
 TERMS = ('inertia', 'coriolis', 'gravity', 'stiffness_forces', 'coupling/inertia_load',
          'coupling/inertia_coupling')
-STOPS = 6
-#: Minutes of deriving and compiling (9 joints, random full inertias and axes).
-SLOW = yaml.safe_load(random_rigid_text(7, large_joints=4, small_joints=5))
+STOPS = int(os.environ.get('SERIALDYN_LIFECYCLE_STOPS', '6'))
 NOISE = re.compile(r'\[(ERROR|FATAL)\]|Traceback')
 
 
@@ -132,3 +126,4 @@ def test_stops_under_traffic_are_quiet(installed_prefix, work, ros):
             _assert_quiet(process, process.stop(signal.SIGINT))
     finally:
         stream.stop()
+

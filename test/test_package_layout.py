@@ -18,6 +18,7 @@ EXEC_DEPENDS = [
     'trajectory_msgs',
     'diagnostic_msgs',
     'std_srvs',
+    'serialdyn_interfaces',
     'python3-numpy',
     'python3-sympy',
     'python3-yaml',

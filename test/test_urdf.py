@@ -840,7 +840,7 @@ def test_fixed_joints_merged_and_kept_match_pinocchio(placement):
         assert chosen.joint_names == ('j1', 'j2', 'j3'), route
         masses[route] = sum(float(j.link.mass) for j in chosen.joints
                             if not j.link.is_flexible)
-        numeric = NumericModel(compose(system), backend=BACKEND)
+        numeric = compile_model(compose(system), backend=BACKEND)
         compare_with_pinocchio(numeric, pin, pin_model, seed=21)
     total = sum(mass for mass, _ in FIXED_LINKS.values())
     assert masses == {'merged': pytest.approx(total), 'fixed joints': pytest.approx(total)}

@@ -94,13 +94,16 @@ from serialdyn_ros.core.description import DescriptionError, System
 from serialdyn_ros.core.expressions import evaluate
 from serialdyn_ros.core.evaluate import NumericModel
 from serialdyn_ros.core.pipeline import build_model, BuildReport, symbolic_model
+from serialdyn_ros.core.queries import DEFAULT_MAX_POINTS
 from serialdyn_ros.core.simulate import taylor_prediction
 from serialdyn_ros.core.urdf import is_urdf_text
 from serialdyn_ros.ros.common import (
     ArrayMessage, CHAIN_END_PARAMETERS, default_cache_dir, default_system_file,
     document_hash, events_executor_available, EXECUTORS, load_description, run_node,
     SerializedTemplate, time_to_seconds, TimingStats, usage_text)
+from serialdyn_ros.ros.dynamics_services import DynamicsServices, QueryContext
 from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
+from serialdyn_ros.ros.service_thread import CallbackGroupThread
 
 NODE_NAME = 'dynamics_node'
 USAGE = usage_text(NODE_NAME, (
@@ -466,6 +469,9 @@ class DynamicsNode(Node):
             "time per message) or single_threaded (rclpy's default executor). Read-only.",
             True,
             additional_constraints='one of: ' + ', '.join(EXECUTORS)))
+        self.declare_parameter('max_trajectory_points', DEFAULT_MAX_POINTS, desc(
+            'Most points of one ~/inverse_dynamics request (a longer one is refused).',
+            integer_range=[IntegerRange(from_value=1, to_value=1000000, step=1)]))
         self.declare_parameter('diagnostics_period', 1.0, desc(
             'Seconds between /diagnostics messages. Read-only.', True,
             floating_point_range=[FloatingPointRange(from_value=0.05, to_value=60.0)]))
@@ -773,6 +779,12 @@ class DynamicsNode(Node):
         # the executor time on each of its 1000 wake-ups a second.
         self.create_timer(WATCHDOG_PERIOD, self.timer_callback)
         self._start_worker()
+        # ~/compute_dynamics and ~/inverse_dynamics: services of this node, answered in their
+        # own thread (never on the state path, nor behind a reload).
+        self._query_thread = CallbackGroupThread(self, 'serialdyn-queries')
+        DynamicsServices(self._query_thread.create_service, self._query_context,
+                         self.get_logger())
+        self._query_thread.start()
 
     def _start_worker(self) -> None:
         """Serve ~/reload and ~/export from a helper node spun in its own thread."""
@@ -796,6 +808,14 @@ class DynamicsNode(Node):
                                                name='serialdyn-worker', daemon=True)
         self._worker_thread.start()
 
+    def _query_context(self) -> Optional[QueryContext]:
+        """Return what ~/compute_dynamics and ~/inverse_dynamics answer from now."""
+        rt = self._rt
+        if rt is None:
+            return None
+        return QueryContext(rt.model, rt.solver, self._max_effort,
+                            int(self.get_parameter('max_trajectory_points').value))
+
     def _spin_worker(self) -> None:
         try:
             self._worker_executor.spin()
@@ -805,7 +825,11 @@ class DynamicsNode(Node):
             self.get_logger().error(f'worker thread stopped: {error}')
 
     def destroy_node(self) -> None:
-        """Stop the worker thread and node, then destroy this node."""
+        """Stop the worker and query threads and the worker node, then destroy this node."""
+        queries = getattr(self, '_query_thread', None)
+        if queries is not None:
+            queries.stop()
+            self._query_thread = None
         executor = getattr(self, '_worker_executor', None)
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
