@@ -221,6 +221,14 @@ def test_trajectory_names_are_checked_and_points_bounded():
     assert inverse_dynamics(model, names, P, E, E, max_points=4).efforts.shape == (4, 6)
 
 
+def test_pause_is_called_after_every_point():
+    model = numeric('case51')
+    calls = []
+    inverse_dynamics(model, list(model.actuated), [[0.0] * 6] * 7, [[]] * 7, [[]] * 7,
+                     pause=lambda: calls.append(1))
+    assert len(calls) == 7
+
+
 def test_near_singular_points_are_refused_with_their_index():
     model = numeric('case51')
     r = actuated_indices(model.coordinates, model.actuated)

@@ -39,7 +39,7 @@ Symbol                 Shape       Meaning
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Callable, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -233,7 +233,8 @@ def inverse_dynamics(model, names: Sequence[str], positions: Sequence[Sequence[f
                      velocities: Sequence[Sequence[float]],
                      accelerations: Sequence[Sequence[float]], *, max_effort: float = 0.0,
                      max_points: int = DEFAULT_MAX_POINTS,
-                     solver: Optional[InverseDynamicsSolver] = None) -> TrajectoryAnswer:
+                     solver: Optional[InverseDynamicsSolver] = None,
+                     pause: Optional[Callable[[], None]] = None) -> TrajectoryAnswer:
     r"""
     Return the efforts and modal accelerations along a trajectory, point by point.
 
@@ -245,7 +246,8 @@ def inverse_dynamics(model, names: Sequence[str], positions: Sequence[Sequence[f
     name).  ``first_violation`` is the first point with ``|tau| > max_effort`` (-1 if none,
     or if ``max_effort`` is 0).  Raise :class:`QueryError` for a bad request (as
     :func:`compute_dynamics`, plus no points or more than ``max_points``, and a
-    near-singular point).
+    near-singular point).  ``pause`` is called after every point (a server passes
+    ``time.sleep(0)``: it hands the GIL to its other threads between points).
     """
     names = [str(n) for n in names]
     points = len(positions)
@@ -296,6 +298,8 @@ def inverse_dynamics(model, names: Sequence[str], positions: Sequence[Sequence[f
         modal_acc[k] = result.qdd[modal]
         if first < 0 and max_effort > 0.0 and np.any(np.abs(tau) > max_effort):
             first = k
+        if pause is not None:
+            pause()
     modal_names = tuple(model.coordinates[i] for i in modal)
     return TrajectoryAnswer(efforts, modal_names, modal_acc, float(max_effort), first,
                             mapping.defaulted)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import array
 from dataclasses import dataclass
+import time
 from typing import Any, Callable, Optional
 
 import numpy as np
@@ -65,6 +66,13 @@ def matrix_message(values: np.ndarray, labels=('rows', 'cols')) -> Float64MultiA
 
 def _doubles(values: np.ndarray) -> array.array:
     return array.array('d', np.ascontiguousarray(values, dtype=float).tobytes())
+
+
+def _yield_gil() -> None:
+    # Between two points: the state path (another thread of the node) waiting for the GIL
+    # gets it now instead of after the 5 ms switch interval (measured: a 1 kHz I/O loop
+    # beside 2000-point requests, median 526/s without, 706/s with; 848/s alone).
+    time.sleep(0)
 
 
 def _refuse(response, reason: str):
@@ -110,7 +118,7 @@ def fill_inverse_dynamics(request, response, context: Optional[QueryContext]):
             context.model, list(trajectory.joint_names), [p.positions for p in points],
             [p.velocities for p in points], [p.accelerations for p in points],
             max_effort=context.max_effort, max_points=context.max_points,
-            solver=context.solver)
+            solver=context.solver, pause=_yield_gil)
     except QueryError as error:
         return _refuse(response, str(error))
     out = response.trajectory
