@@ -11,13 +11,16 @@ The ``ros-jazzy-*`` wheels are built in a manylinux container whose Python lives
 in ``INTERFACE_INCLUDE_DIRECTORIES``.  An interface package that depends on such a package
 (``serialdyn_interfaces`` on sensor_msgs, std_msgs, trajectory_msgs) then fails to configure
 with "Imported target ... includes non-existent path".  This script rewrites exactly those two
-paths, in ``VENV/share/**/*.cmake``, to the venv's own include directories.
+kinds of entries of that property, in ``VENV/share/**/*.cmake``, to this interpreter's own
+include directories (real paths: a venv reached through a symbolic link, such as a shared
+one, gets the paths of its real location).  An entry a previous run wrote for another
+location of the venv is rewritten the same way.
 
 It is idempotent (a rewritten file has nothing left to rewrite; a wheel that pip reinstalls
 is rewritten again on the next run), writes a file only when it changes (atomically), and
 stops with a clear error, changing nothing, when the layout is not the one it knows: no
-message package export to check, missing venv headers, another ``/opt/python`` path, or an
-absolute include directory that does not exist after the rewrite.
+message package export to check, missing venv headers, a ``/opt/python`` path anywhere else,
+or an absolute include directory that does not exist after the rewrite.
 
 Usage (scripts/setup runs it with the venv's interpreter): ``python wheel_cmake_paths.py VENV``
 """
@@ -32,11 +35,11 @@ import sysconfig
 import tempfile
 from typing import Dict, List, Tuple
 
-BUILD_PREFIX = '/opt/python/'
-PYTHON_INCLUDE = re.compile(r'/opt/python/(cp3\d+)-\1/include/python3\.\d+t?(?![\w.])')
-NUMPY_INCLUDE = re.compile(
-    r'/opt/python/(cp3\d+)-\1/lib/python3\.\d+t?/site-packages/numpy/_core/include(?![\w.])')
-INCLUDE_PROPERTY = re.compile(r'INTERFACE_INCLUDE_DIRECTORIES\s+"([^"]*)"')
+# One entry of INTERFACE_INCLUDE_DIRECTORIES: a Python include directory (the build machine's
+# /opt/python/cpXY-cpXY/include/pythonX.Y or one a previous run wrote), or numpy's.
+PYTHON_INCLUDE = re.compile(r'/[^;"$]*/include/python3\.\d+t?')
+NUMPY_INCLUDE = re.compile(r'/[^;"$]*/lib/python3\.\d+t?/site-packages/numpy/_core/include')
+INCLUDE_PROPERTY = re.compile(r'(INTERFACE_INCLUDE_DIRECTORIES\s+")([^"]*)(")')
 # A message package whose export must exist (std_msgs comes with ros-jazzy-rclpy).
 PROBE = 'std_msgs/cmake/export_std_msgs__rosidl_generator_pyExport.cmake'
 
@@ -47,7 +50,7 @@ class LayoutError(RuntimeError):
 
 def include_dirs() -> Tuple[str, str]:
     """Return this interpreter's (Python, numpy) include directories, checked."""
-    python_dir = sysconfig.get_paths()['include']
+    python_dir = os.path.realpath(sysconfig.get_paths()['include'])
     if not os.path.isfile(os.path.join(python_dir, 'Python.h')):
         raise LayoutError(f'no Python.h in {python_dir} (the Python development headers of '
                           f'{sys.executable})')
@@ -55,21 +58,31 @@ def include_dirs() -> Tuple[str, str]:
         import numpy
     except ImportError:
         raise LayoutError(f'numpy is not importable by {sys.executable}') from None
-    numpy_dir = numpy.get_include()
+    numpy_dir = os.path.realpath(numpy.get_include())
     if not os.path.isfile(os.path.join(numpy_dir, 'numpy', 'arrayobject.h')):
         raise LayoutError(f'no numpy/arrayobject.h in {numpy_dir}')
     return python_dir, numpy_dir
 
 
 def rewrite_text(text: str, python_dir: str, numpy_dir: str) -> str:
-    """Return ``text`` with the two build-machine include paths replaced."""
-    text = NUMPY_INCLUDE.sub(lambda _: numpy_dir, text)
-    return PYTHON_INCLUDE.sub(lambda _: python_dir, text)
+    """Return ``text`` with the Python and numpy include entries replaced."""
+    def entry(value: str) -> str:
+        if NUMPY_INCLUDE.fullmatch(value):
+            return numpy_dir
+        if PYTHON_INCLUDE.fullmatch(value):
+            return python_dir
+        return value
+
+    def prop(match: re.Match) -> str:
+        values = ';'.join(entry(v) for v in match.group(2).split(';'))
+        return match.group(1) + values + match.group(3)
+
+    return INCLUDE_PROPERTY.sub(prop, text)
 
 
 def _missing_includes(text: str) -> List[str]:
     missing = []
-    for value in INCLUDE_PROPERTY.findall(text):
+    for _, value, _ in INCLUDE_PROPERTY.findall(text):
         for entry in value.split(';'):
             if entry.startswith('/') and '$' not in entry and not os.path.isdir(entry):
                 missing.append(entry)
@@ -85,7 +98,8 @@ def plan(share: Path, python_dir: str, numpy_dir: str) -> Dict[Path, str]:
     problems: List[str] = []
     for path in sorted(share.rglob('*.cmake')):
         text = path.read_text(encoding='utf-8')
-        new = rewrite_text(text, python_dir, numpy_dir) if BUILD_PREFIX in text else text
+        new = rewrite_text(text, python_dir, numpy_dir) \
+            if 'INTERFACE_INCLUDE_DIRECTORIES' in text else text
         left = sorted(set(re.findall(r'/opt/python/[^;"\s)]*', new)))
         if left:
             problems.append(f'{path}: unknown build-machine path(s) {", ".join(left)}')

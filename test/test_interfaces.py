@@ -8,6 +8,7 @@ types with the fields the services need.
 """
 
 import importlib.util
+import os
 from pathlib import Path
 import sys
 
@@ -67,6 +68,21 @@ def test_rewrite_points_the_exports_at_this_interpreter_and_is_idempotent(tmp_pa
     assert 'already point at this venv' in capsys.readouterr().out
     assert _texts(venv) == before
     assert {p: p.stat().st_mtime_ns for p in before} == mtimes
+
+
+def test_rewrite_fixes_entries_of_a_previous_location_of_the_venv(tmp_path):
+    """A venv moved, or reached through a link: the entries written before are replaced."""
+    paths = _paths_module()
+    stale = (f'{tmp_path}/old/include/python3.11;'
+             f'{tmp_path}/old/.venv/lib/python3.11/site-packages/numpy/_core/include')
+    venv = _fake_venv(tmp_path / 'venv', stale + ';${_IMPORT_PREFIX}/include/std_msgs')
+    python_dir, numpy_dir = paths.include_dirs()
+    assert paths.main([str(venv)]) == 0
+    export = venv / 'share/std_msgs/cmake/export_std_msgs__rosidl_generator_pyExport.cmake'
+    assert (f'INTERFACE_INCLUDE_DIRECTORIES "{python_dir};{numpy_dir};'
+            '${_IMPORT_PREFIX}/include/std_msgs"') in export.read_text()
+    assert python_dir == os.path.realpath(python_dir)
+    assert numpy_dir == os.path.realpath(numpy_dir)
 
 
 def test_rewrite_handles_another_python_version_of_the_build_machine(tmp_path):
