@@ -165,3 +165,21 @@ def test_external_force_enters_like_an_input(model):
     assert_allclose(pushed.q, driven.q, rtol=1e-12, atol=1e-12)
     pushed.set_external_force(None)
     assert not np.any(pushed.external)
+
+
+def test_predict_ahead_follows_the_plant(model):
+    """Stepped Taylor prediction over 20 ms matches RK4 and converges as the step shrinks."""
+    from serialdyn_ros.core.simulate import predict_ahead
+    q0, qd0 = _state(model, 41)
+    tau = np.random.default_rng(4).uniform(-1.0, 1.0, len(model.actuated))
+    reference, _ = simulate(model, q0, qd0, 0.02, 1e-4, tau)
+
+    def acceleration(q, qd):
+        return model.forward_dynamics(q, qd, tau)
+
+    errors = [np.max(np.abs(predict_ahead(q0, qd0, acceleration, 0.02, step)[0] - reference))
+              for step in (0.004, 0.002)]
+    assert errors[1] < 0.7 * errors[0]
+    assert errors[1] < 1e-2
+    same = predict_ahead(q0, qd0, acceleration, 0.0)
+    assert same[0] is q0

@@ -165,3 +165,23 @@ def test_delay_pumps_the_first_mode_and_the_damping_drains_it(model):
     law = InertialDamping(free, micro, [2.0])
     damped = sampled_loop(model, law, 2e-3, 2e-3, 3.0, v0, prediction=0.0, every=50)
     assert damped[-1] < 0.7 * damped[0]
+
+
+def test_damping_wiring_helpers(model):
+    """The large arm's modes are damped with the small arm's joints; the shift lands there."""
+    from serialdyn_ros.core.vibration import damping_for, damping_indices, shifted_reference
+    free, micro, micro_in_actuated = damping_indices(model)
+    assert [model.coordinates[i] for i in free] == ['ralf_link1_mode1', 'ralf_link2_mode1']
+    assert [model.coordinates[i] for i in micro] == ['sam_joint1', 'sam_joint2']
+    assert [model.actuated[i] for i in micro_in_actuated] == ['sam_joint1', 'sam_joint2']
+    assert damping_for(model, []) is None and damping_for(model, [0.0, 0.0]) is None
+    law = damping_for(model, [2.0], max_offset=0.5)
+    q = static_modes(model, POSE)
+    qd = np.zeros(model.size)
+    qd[free] = [0.1, -0.05]
+    correction = law.update(model.mass_matrix(q), qd, 1e-3)
+    desired = (np.zeros(4), np.zeros(4), np.zeros(4))
+    q_d, qd_d, qdd_d = shifted_reference(desired, micro_in_actuated, correction)
+    assert not np.any(q_d[[0, 1]]) and not np.any(qdd_d[[0, 1]])
+    assert_allclose(qdd_d[micro_in_actuated], correction.shift[2])
+    assert np.any(qdd_d[micro_in_actuated])

@@ -158,6 +158,24 @@ def taylor_prediction(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
     return q + horizon * qd + (0.5 * horizon * horizon) * qdd, qd + horizon * qdd
 
 
+def predict_ahead(q: np.ndarray, qd: np.ndarray, acceleration: Callable, horizon: float,
+                  step: float = 0.005) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return the state ``horizon`` seconds ahead by Taylor steps of at most ``step``.
+
+    ``acceleration(q, qd)`` gives ``qdd`` (the forward dynamics under the efforts that act);
+    one call per step, so a horizon of one sample period costs what
+    :func:`taylor_prediction` does, and a long one (a delayed state) stays accurate.
+    """
+    if horizon <= 0.0:
+        return q, qd
+    count = max(1, math.ceil(horizon / step - 1e-9))
+    h = horizon / count
+    for _ in range(count):
+        q, qd = taylor_prediction(q, qd, acceleration(q, qd), h)
+    return q, qd
+
+
 def static_modes(model, q: Sequence[float], tolerance: float = 1e-12,
                  max_iterations: int = 100) -> np.ndarray:
     """

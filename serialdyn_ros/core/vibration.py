@@ -245,3 +245,43 @@ def first_mode(M: np.ndarray, K: np.ndarray, free_index: Sequence[int]
     Linv = np.linalg.inv(L)
     eig, vec = np.linalg.eigh(Linv @ K_ff @ Linv.T)
     return np.sqrt(np.maximum(eig, 0.0)), Linv.T @ vec
+
+
+def damping_indices(model) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Return ``(free, micro, micro_in_actuated)`` of a model.
+
+    ``free``: the large arm's modal (unactuated) coordinates; ``micro``: the small arm's
+    joints (model order); ``micro_in_actuated``: their positions in ``model.actuated``.
+    """
+    large = set(model.info.large_coordinates)
+    actuated = list(model.actuated)
+    free = np.array([i for i, c in enumerate(model.coordinates)
+                     if c in large and c not in actuated], dtype=int)
+    micro_names = [c for c in actuated if c not in large]
+    micro = np.array([model.coordinates.index(c) for c in micro_names], dtype=int)
+    return free, micro, np.array([actuated.index(c) for c in micro_names], dtype=int)
+
+
+def damping_for(model, gains: Sequence[float], recenter_rate: float = DEFAULT_RECENTER_RATE,
+                max_acceleration: float = np.inf, max_offset: float = np.inf
+                ) -> Optional[InertialDamping]:
+    """Return the damping law of ``model`` with ``gains`` ([] or all zero: None, off)."""
+    if not len(gains) or not np.any(np.asarray(gains, dtype=float) > 0.0):
+        return None
+    free, micro, _ = damping_indices(model)
+    if not free.size:
+        raise ValueError('vibration_damping: the large arm has no modal coordinates')
+    if not micro.size:
+        raise ValueError('vibration_damping: the small arm has no actuated joints')
+    return InertialDamping(free, micro, gains, recenter_rate, max_acceleration, max_offset)
+
+
+def shifted_reference(desired: Tuple[np.ndarray, np.ndarray, np.ndarray],
+                      micro_in_actuated: np.ndarray, correction: DampingCorrection
+                      ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the desired ``(q, qd, qdd)`` of the actuated joints with the micro shift."""
+    out = tuple(np.array(d, dtype=float) for d in desired)
+    for value, shift in zip(out, correction.shift):
+        value[micro_in_actuated] += shift
+    return out
