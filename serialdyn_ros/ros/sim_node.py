@@ -66,11 +66,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from serialdyn_ros.core.pipeline import build_model
 from serialdyn_ros.core.disturbance import PulseSchedule, TipWrench
 from serialdyn_ros.core.simulate import Plant, StateBound, static_modes
 from serialdyn_ros.ros.common import (
-    default_cache_dir, default_system_file, load_description, run_node, usage_text)
+    default_cache_dir, default_system_file, load_description, run_node, stop_requested,
+    usage_text)
+from serialdyn_ros.ros.model_builder import build_model_logged
 
 NODE_NAME = 'sim_node'
 USAGE = usage_text(NODE_NAME, (
@@ -136,7 +137,10 @@ class SimNode(Node):
                                        self.get_parameter('large_arm').value,
                                        self.get_parameter('small_arm').value)
         cache_dir = self.get_parameter('cache_dir').value
-        model = build_model(system, cache_dir=cache_dir or None).model
+        # derived, generated and compiled in a child process: logged, and a SIGINT stops it
+        model = build_model_logged(doc, system, cache_dir=cache_dir, logger=self.get_logger(),
+                                   max_coordinates=0, timeout=0.0, timeout_parameter='',
+                                   what='start-up', should_stop=stop_requested).model
         values = {}
         for name in model.parameter_names:
             self.declare_parameter('values.' + name, float(system.parameters[name]), desc(
