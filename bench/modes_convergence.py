@@ -33,7 +33,7 @@ def frequencies(modes: int, shape) -> List[float]:
     for joint in doc['large_arm']['joints']:
         joint['link']['flexible'].update(modes=modes, shape=shape)
     system = system_from_document(doc)
-    model = build_model(system, backend='lambda')
+    model = build_model(system, backend='lambda').model
     joints = system.large_arm.joint_names + system.small_arm.joint_names
     result = natural_modes(model, [0.0] * len(system.coordinate_names), joints)
     return [float(f) for f in result.frequency_hz[:2]]

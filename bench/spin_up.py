@@ -86,7 +86,7 @@ def simulate(modes: int, stiffening: bool, rate: float, duration: float,
              limit: float = 100.0, step: float = STEP) -> Dict[str, List[float]]:
     """Return times and tip deflections [m] of the spin-up (stops once |tip| > ``limit``)."""
     spec = system(modes, stiffening)
-    model = build_model(spec, backend='lambda')
+    model = build_model(spec, backend='lambda').model
     n = len(model.coordinates)
     modal = [k for k, c in enumerate(model.coordinates) if c.startswith('beam_mode')]
     tip_values = np.array([2.0 * (-1) ** k for k in range(modes)])   # clamped-free phi_k(1)

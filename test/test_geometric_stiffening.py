@@ -71,7 +71,7 @@ small_arm:
 def model_of(bending: str, stiffening: bool):
     """Return the numeric model of the spinning beam."""
     text = BEAM.replace('BEND', bending).replace('STIFF', str(stiffening).lower())
-    return build_model(system_from_document(yaml.safe_load(text)), backend='lambda')
+    return build_model(system_from_document(yaml.safe_load(text)), backend='lambda').model
 
 
 def linearised(model, rate: float, h: float = 1e-6):
