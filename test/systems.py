@@ -361,31 +361,6 @@ def fixed_flexible() -> Dict[str, Any]:
     small.append({'name': 'sam_tool_weld', 'type': 'fixed', 'origin': {'xyz': ['l4', 0, 0]},
                   'link': {'name': 'sam_tool', 'mass': 0.2, 'com': [0.02, 0, 0],
                            'inertia': {'ixx': 0.00005, 'iyy': 0.00006, 'izz': 0.0001}}})
-
-
-def stiffening() -> Dict[str, Any]:
-    """Return 5.2 with geometric stiffening on both beams (2 + 1 modes, two families)."""
-    doc = polynomial()
-    beam1 = doc['large_arm']['joints'][0]['link']['flexible']
-    beam1.update(modes=2, shape='clamped_free', geometric_stiffening=True)
-    doc['large_arm']['joints'][1]['link']['flexible']['geometric_stiffening'] = True
-    return doc
-
-
-def stiffening_z() -> Dict[str, Any]:
-    """Return :func:`bending_z` with geometric stiffening on both beams."""
-    doc = bending_z()
-    for joint in doc['large_arm']['joints']:
-        joint['link']['flexible']['geometric_stiffening'] = True
-    return doc
-
-
-def stiffening_small() -> Dict[str, Any]:
-    """Return :func:`flexible_small` with a stiffened clamped_mass beam in the small arm."""
-    doc = flexible_small()
-    doc['small_arm']['joints'][1]['link']['flexible'].update(
-        modes=1, geometric_stiffening=True,
-        shape={'clamped_mass': {'tip_mass': 0.3, 'tip_inertia': 0.01}})
     return doc
 
 
@@ -408,9 +383,6 @@ VARIANTS: Mapping[str, Callable[[], Dict[str, Any]]] = {
     'stiffening_small': stiffening_small,
     'fixed_joints': fixed_joints,
     'fixed_flexible': fixed_flexible,
-    'stiffening': stiffening,
-    'stiffening_z': stiffening_z,
-    'stiffening_small': stiffening_small,
 }
 
 
