@@ -386,25 +386,32 @@ def load(cache_dir: str, key: str) -> Loaded:
         st = os.lstat(entry)
         if stat.S_ISLNK(st.st_mode) or st.st_uid != os.geteuid():
             return Loaded('untrusted', f'entry {entry} is a link or owned by someone else')
-        manifest = read_manifest(entry)
-        if manifest['key'] != key:
-            raise CacheError('manifest key does not match the entry')
-        library = _read_limited(os.path.join(entry, LIBRARY), MAX_LIBRARY_BYTES)
-        if hashlib.sha256(library).hexdigest() != manifest['files'][LIBRARY]:
-            raise CacheError('library does not match its SHA-256')
-        source = _read_limited(os.path.join(entry, SOURCE), MAX_SOURCE_BYTES)
-        if hashlib.sha256(source).hexdigest() != manifest['files'][SOURCE]:
-            raise CacheError('source does not match its SHA-256')
+        manifest, library = _verified(entry, key)
     except (CacheError, OSError, KeyError) as exc:
         return Loaded('invalid', f'entry {key[:12]} ignored: {exc}')
     return Loaded('hit', f'loaded {key[:12]} from {cache_dir}', manifest, library)
 
 
+def _verified(entry: str, key: str) -> Tuple[Dict[str, Any], bytes]:
+    """Return (manifest, library bytes) of an entry whose every check passes."""
+    manifest = read_manifest(entry)
+    if manifest['key'] != key:
+        raise CacheError('manifest key does not match the entry')
+    library = _read_limited(os.path.join(entry, LIBRARY), MAX_LIBRARY_BYTES)
+    if hashlib.sha256(library).hexdigest() != manifest['files'][LIBRARY]:
+        raise CacheError('library does not match its SHA-256')
+    source = _read_limited(os.path.join(entry, SOURCE), MAX_SOURCE_BYTES)
+    if hashlib.sha256(source).hexdigest() != manifest['files'][SOURCE]:
+        raise CacheError('source does not match its SHA-256')
+    return manifest, library
+
+
 def _valid_entry(entry: str, key: str) -> bool:
     try:
-        return read_manifest(entry)['key'] == key
-    except (CacheError, OSError):
+        _verified(entry, key)
+    except (CacheError, OSError, KeyError):
         return False
+    return True
 
 
 def remove_entry(cache_dir: str, key: str) -> bool:

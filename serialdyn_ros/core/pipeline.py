@@ -48,8 +48,9 @@ report's ``cache_status`` / ``cache_note`` say so (the node logs them).
 When ``-O2`` does not finish within :data:`~serialdyn_ros.core.codegen.COMPILE_TIMEOUT`
 the library is built at ``-O0``; the report says so (``optimisation``, ``cache_note``:
 "built at -O0 because -O2 exceeded 120 s") and the library is stored under the ``-O0``
-key, never under the ``-O2`` one.  A look-up tries the ``-O2`` key first; a later ``-O2``
-build replaces the ``-O0`` entry.
+key, never under the ``-O2`` one.  A look-up tries the ``-O2`` key first and serves an
+``-O0`` entry with the same note; ``build_model(..., accept_fallback=False)`` ignores it and
+builds at ``-O2`` again, and a successful ``-O2`` build replaces the ``-O0`` entry.
 
 =================  ====================================================================
 ``cache_status``   Meaning
@@ -198,11 +199,13 @@ def _from_cache(system: System, method: str, found: cache.Loaded) -> NumericMode
 
 
 def _look_up(system: System, method: str, cache_dir: str, seconds: Dict[str, float],
-             start: float) -> Tuple[Optional[BuiltModel], cache.Loaded, str]:
+             start: float, accept_fallback: bool = True
+             ) -> Tuple[Optional[BuiltModel], cache.Loaded, str]:
     """Try the -O2 key, then the -O0 key; return (built or None, the -O2 look-up, note)."""
     notes = []
     first: Optional[cache.Loaded] = None
-    for level in (codegen.OPTIMISATION, codegen.FALLBACK_OPTIMISATION):
+    levels = (codegen.OPTIMISATION, codegen.FALLBACK_OPTIMISATION)
+    for level in levels if accept_fallback else levels[:1]:
         key = cache.cache_key(system, method, 'c', level)
         found = cache.load(cache_dir, key)
         if found.status == 'hit':
@@ -245,12 +248,14 @@ def load_model(system: System, *, method: str = 'composed', cache_dir: str,
 
 
 def build_model(system: System, *, method: str = 'composed', cache_dir: Optional[str] = None,
-                backend: str = 'auto', progress: Optional[Progress] = None) -> BuiltModel:
+                backend: str = 'auto', progress: Optional[Progress] = None,
+                accept_fallback: bool = True) -> BuiltModel:
     """
     Return a compiled numeric model of ``system`` and its :class:`BuildReport`.
 
     ``progress`` (optional) is called at the start (``seconds`` None) and end of each of
-    :data:`STAGES` that runs.
+    :data:`STAGES` that runs.  ``accept_fallback`` False ignores a cached ``-O0`` entry and
+    builds at ``-O2`` again (replacing that entry when it succeeds).
     """
     progress = progress or _quiet
     if method not in METHODS:
@@ -262,7 +267,8 @@ def build_model(system: System, *, method: str = 'composed', cache_dir: Optional
     note = ''
     if cache_dir is not None and backend == 'c':
         progress('load', None)
-        built, found, note = _look_up(system, method, cache_dir, seconds, start)
+        built, found, note = _look_up(system, method, cache_dir, seconds, start,
+                                      accept_fallback)
         progress('load', time.perf_counter() - start)
         if built is not None:
             return built

@@ -155,7 +155,8 @@ def compile_library(source: codegen.GeneratedSource
             _unload((), path)
             raise
         library.compile_result = result
-        _compiled[digest] = library
+        if not result.degraded:     # a degraded build is never handed out again
+            _compiled[digest] = library
         return library, result
 
 
