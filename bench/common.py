@@ -117,9 +117,9 @@ def section(name: str, title: str, body: str, command: str) -> str:
 HEADER = """# Benchmarks
 
 Written by the scripts in `bench/` (each replaces its own section; `python -m bench.run`
-runs the first two, `--node` adds the third).  Every figure is measured side by side with
-its reference in one run on the machine named in the section, interleaved in rounds, each
-side's best round kept; ratios are ours / reference unless the row says "faster".  Absolute
+runs evaluate, derive and refusal, `--node` adds node and demo).  Every figure is measured
+side by side with its reference in one run on the machine named in the section,
+interleaved in rounds, each side's best round kept; ratios are ours / reference unless the row says "faster".  Absolute
 times are context only: the machine is shared (2 cores, other jobs running), so compare
 ratios.  `--quick` runs the same code with few repetitions (the CI smoke test,
 `test/test_bench_quick.py`, asserts no timing).

@@ -234,6 +234,7 @@ def soak(executable: str, env: Dict[str, str], work: Path, duration: float = 30.
             'commands_received': counts['commands'] if count_commands else None,
             'torque_received': counts['torque'],
             'lost': sent - len(stamps_seen),
+            'unknown_stamps': sum(1 for stamp in stamps_seen if not 0 <= stamp < sent),
             'received_fraction': len(stamps_seen) / max(sent, 1),
             'received_after_warmup_fraction': (counts['torque'] - warm_received)
             / max(sent - warm_sent, 1),
@@ -266,6 +267,30 @@ def soak(executable: str, env: Dict[str, str], work: Path, duration: float = 30.
     return figures
 
 
+#: What a soak should reach on a machine that keeps up (reported, not asserted by the tests:
+#: rates, delivery and answer times depend on the machine's load).
+TARGETS = {'node_fraction': 0.9, 'received_fraction': 0.9,
+           'received_after_warmup_fraction': 0.9, 'describe_max_s': 2.0}
+
+
+def targets(figures: Dict[str, Any]) -> str:
+    """Return the load-dependent figures against :data:`TARGETS` (met / NOT met)."""
+    parts = []
+    for key, target in TARGETS.items():
+        value = figures.get(key)
+        if key.endswith('_s'):
+            met = value is not None and value <= target
+            parts.append(f'{key} {value} s (≤ {target:g} s: {common.status(met)})')
+        else:
+            met = value is not None and value >= target
+            parts.append(f'{key} {100 * (value or 0):.2f} % (≥ {100 * target:.0f} %: '
+                         f'{common.status(met)})')
+    rate_met = figures['achieved_rate_hz'] >= 0.99 * figures['rate_hz']
+    parts.append(f'publisher {figures["achieved_rate_hz"]} Hz of {figures["rate_hz"]:.0f} '
+                 f'Hz ({common.status(rate_met)})')
+    return '; '.join(parts)
+
+
 def table(figures: Dict[str, Any]) -> str:
     """Return the figures as a Markdown table."""
     rows = [
@@ -290,6 +315,7 @@ def table(figures: Dict[str, Any]) -> str:
                                   f'{figures["describe_max_s"]} s'),
         ('node alive at the end / exit code', f'{figures["alive"]} / '
                                               f'{figures.get("exit_code")}'),
+        ('targets (load-dependent)', targets(figures)),
     ]
     lines = ['| Figure | Value |', '|---|---|']
     lines += [f'| {name} | {value} |' for name, value in rows]

@@ -52,3 +52,16 @@ def test_bench_node_latency_quick(tmp_path, installed_prefix):
     stdout, output = _run('bench_node_latency.py', tmp_path, '--duration', '2')
     _check_table(stdout, output, 'node')
     assert 'relay' in stdout
+
+
+def test_bench_refusal_quick(tmp_path):
+    stdout, output = _run('bench_refusal.py', tmp_path)
+    _check_table(stdout, output, 'refusal')
+    assert 'alias bomb' in stdout and 'exponent bombs' in stdout
+
+
+@pytest.mark.integration
+def test_bench_demo_quick(tmp_path, installed_prefix):
+    stdout, output = _run('bench_demo.py', tmp_path, '--duration', '1')
+    _check_table(stdout, output, 'demo')
+    assert 'free-running' in stdout

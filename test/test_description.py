@@ -4,7 +4,6 @@ import copy
 import dataclasses
 import math
 from pathlib import Path
-import time
 
 from hypothesis import given, HealthCheck, settings
 from hypothesis import strategies as st
@@ -464,16 +463,20 @@ def test_wrong_source_type():
         read_document(42)
 
 
-def test_yaml_alias_bomb_is_refused_quickly():
+def alias_bomb(levels: int = 10) -> str:
+    """Return a YAML billion-laughs document: ``10**levels`` nodes once expanded."""
     lines = ['a0: &a0 [x, x, x, x, x, x, x, x, x, x]']
-    for k in range(1, 10):
+    for k in range(1, levels):
         refs = ', '.join([f'*a{k - 1}'] * 10)
         lines.append(f'a{k}: &a{k} [{refs}]')
-    text = '\n'.join(lines) + '\n'
-    start = time.perf_counter()
+    return '\n'.join(lines) + '\n'
+
+
+def test_yaml_alias_bomb_is_refused_by_the_node_count():
+    # 10**10 nodes once expanded: refused by the loader's node count, before expanding it
+    # (how fast: bench/bench_refusal.py)
     with pytest.raises(DescriptionError) as caught:
-        load_system(text)
-    assert time.perf_counter() - start < 1.0
+        load_system(alias_bomb())
     assert 'more than 100000 nodes' in caught.value.reason
 
 
@@ -483,15 +486,14 @@ def test_recursive_alias_is_refused():
 
 
 def test_oversize_text_and_file(tmp_path):
+    # refused by size, before parsing (how fast: bench/bench_refusal.py)
     text = 'a: 1\n' + '#' * MAX_DOCUMENT_BYTES
-    start = time.perf_counter()
     with pytest.raises(DescriptionError, match='larger than'):
         read_document(text)
     big = tmp_path / 'big.yaml'
     big.write_text(text)
     with pytest.raises(DescriptionError, match='larger than'):
         load_system(big)
-    assert time.perf_counter() - start < 1.0
 
 
 def test_non_utf8_file(tmp_path):

@@ -2,7 +2,6 @@
 
 import math
 import random
-import time
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -177,12 +176,15 @@ def test_number_handling_and_printing():
     assert str(parse_scalar('2*L3 + 0.4', NAMES, 'a')) in ('0.4 + 2*L3', '2*L3 + 0.4')
 
 
-def test_exponent_bomb_is_refused_fast():
-    start = time.perf_counter()
-    for text in ('9**9**9', '9**9**9**9', '((2**16)**16)**16', '(9**16)**16**16'):
-        with pytest.raises(DescriptionError):
-            parse_scalar(text, NAMES, 'a')
-    assert time.perf_counter() - start < 0.5
+EXPONENT_BOMBS = ('9**9**9', '9**9**9**9', '((2**16)**16)**16', '(9**16)**16**16')
+
+
+@pytest.mark.parametrize('text', EXPONENT_BOMBS)
+def test_exponent_bomb_is_refused_by_the_exponent_limits(text):
+    # refused by the exponent limits, before the power is computed (how fast:
+    # bench/bench_refusal.py)
+    with pytest.raises(DescriptionError, match='exponent'):
+        parse_scalar(text, NAMES, 'a')
 
 
 def test_free_names_and_symbol():

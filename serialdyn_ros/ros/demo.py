@@ -145,6 +145,10 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
                              'YAML (default: mobile_manipulator)')
     parser.add_argument('--duration', type=float, default=20.0,
                         help='simulated seconds of tracking (default 20)')
+    parser.add_argument('--wall-limit', type=float, default=None,
+                        help='stop tracking after this many seconds of wall time (default '
+                             '3 x duration + 60; a loaded machine runs the lockstep loop '
+                             'slower than real time)')
     parser.add_argument('--rate', type=float, default=1000.0,
                         help='joint_states rate of the simulator in Hz (default 1000)')
     parser.add_argument('--kp', type=float, default=None, help='proportional gain')
@@ -202,6 +206,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
             parser.error(f'--impulse: {error}')
     if not args.diverged > 0.0:
         parser.error('--diverged must be positive')
+    if args.wall_limit is not None and not args.wall_limit > 0.0:
+        parser.error('--wall-limit must be positive')
     return args
 
 
@@ -561,7 +567,8 @@ def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir
     described = _describe(monitor, executor) or {}
     monitor.updates_at_start = described.get('statistics', {}).get('updates', 0)
     start = time.monotonic()
-    wall_limit = start + 3.0 * args.duration + 60.0
+    wall_limit = start + (args.wall_limit if args.wall_limit is not None
+                          else 3.0 * args.duration + 60.0)
     next_print = start + 1.0
     units = [_unit(types[j]) for j in joints]
     monitor.started, monitor.units = start, units
