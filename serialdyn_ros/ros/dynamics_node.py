@@ -102,6 +102,7 @@ from serialdyn_ros.ros.common import (
     document_hash, events_executor_available, EXECUTORS, load_description, run_node,
     SerializedTemplate, time_to_seconds, TimingStats, usage_text)
 from serialdyn_ros.ros.dynamics_services import DynamicsServices, QueryContext
+from serialdyn_ros.ros.modes_service import ModesContext, ModesService
 from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
 from serialdyn_ros.ros.service_thread import CallbackGroupThread
 
@@ -110,7 +111,7 @@ USAGE = usage_text(NODE_NAME, (
     'Publish the coupled dynamics terms (M, C, G, K q, the coupling blocks) and '
     'computed-torque efforts of two serially connected arms for every joint_states '
     'message; the description comes from `system_file` (default: the embedded mobile '
-    'manipulator).'), 'Services: ~/describe, ~/export, ~/reload (std_srvs/Trigger).')
+    'manipulator).'), 'Services: ~/describe, ~/export, ~/reload, ~/modes (std_srvs/Trigger).')
 VALUE_PREFIX = 'values.'
 DEFAULT_KP = 100.0
 DEFAULT_KD = 20.0
@@ -784,6 +785,7 @@ class DynamicsNode(Node):
         self._query_thread = CallbackGroupThread(self, 'serialdyn-queries')
         DynamicsServices(self._query_thread.create_service, self._query_context,
                          self.get_logger())
+        ModesService(self._query_thread.create_service, self._modes_context, self.get_logger())
         self._query_thread.start()
 
     def _start_worker(self) -> None:
@@ -815,6 +817,13 @@ class DynamicsNode(Node):
             return None
         return QueryContext(rt.model, rt.solver, self._max_effort,
                             int(self.get_parameter('max_trajectory_points').value))
+
+    def _modes_context(self) -> Optional[ModesContext]:
+        """Return what ~/modes answers from now (a copy of the merged state)."""
+        rt = self._rt
+        if rt is None:
+            return None
+        return ModesContext(rt.model, rt.q.copy(), rt.ready, rt.system.name)
 
     def _spin_worker(self) -> None:
         try:
