@@ -212,7 +212,8 @@ FORBIDDEN = {'eval', 'exec', 'sympify', 'pickle', 'cPickle', 'marshal', 'shelve'
 
 
 @pytest.mark.parametrize('module', ['cache.py', 'codegen.py', 'evaluate.py', 'pipeline.py',
-                                    'model_info.py', 'terms.py', 'backends/__init__.py',
+                                    'model_info.py', 'terms.py', 'compiler.py', 'c_runtime.py',
+                                    'cache_files.py', 'backends/__init__.py',
                                     'backends/c.py', 'backends/lambdify.py'])
 def test_cache_code_never_runs_data(module):
     path = ROOT / 'serialdyn_ros' / 'core' / module

@@ -24,7 +24,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from serialdyn_ros.core import cache, codegen
+from serialdyn_ros.core import cache, compiler
 from serialdyn_ros.core.backends import available_backends, c
 from serialdyn_ros.core.description import system_from_document
 from serialdyn_ros.core.pipeline import build_model
@@ -73,7 +73,7 @@ def _numbers(model):
     return model.evaluate(q, q[::-1].copy(), np.ones(model.size)).buffer.copy()
 
 
-def _entry(root, system, level=codegen.OPTIMISATION):
+def _entry(root, system, level=compiler.OPTIMISATION):
     return Path(root) / cache.cache_key(system, 'composed', 'c', level)
 
 
@@ -244,14 +244,14 @@ def test_a_corrupt_entry_that_cannot_be_replaced_is_reported_as_such(system, tmp
 # -- 15.3: a fallback to -O0 is reported and never served as -O2 ------------------------------
 def _optimiser_times_out(monkeypatch):
     """Make every -O2 compile exceed a (tiny) timeout; -O0 compiles normally."""
-    real = codegen._run_compilers
+    real = compiler._run_compilers
 
-    def run(cmds, compiler):
-        optimised = any(codegen.OPTIMISATION in cmd for cmd in cmds)
-        monkeypatch.setattr(codegen, 'COMPILE_TIMEOUT', 1e-3 if optimised else 120.0)
-        return real(cmds, compiler)
+    def run(cmds, compiler_path):
+        optimised = any(compiler.OPTIMISATION in cmd for cmd in cmds)
+        monkeypatch.setattr(compiler, 'COMPILE_TIMEOUT', 1e-3 if optimised else 120.0)
+        return real(cmds, compiler_path)
 
-    monkeypatch.setattr(codegen, '_run_compilers', run)
+    monkeypatch.setattr(compiler, '_run_compilers', run)
 
 
 def test_a_compile_timeout_is_reported_and_never_cached_as_o2(tmp_path, monkeypatch):
@@ -266,7 +266,7 @@ def test_a_compile_timeout_is_reported_and_never_cached_as_o2(tmp_path, monkeypa
     assert 'built at -O0 because -O2 exceeded' in report.cache_note, report.cache_note
     assert report.cache_status == 'stored'
     assert not _entry(root, system).exists()                     # not under the -O2 key
-    entry = _entry(root, system, codegen.FALLBACK_OPTIMISATION)
+    entry = _entry(root, system, compiler.FALLBACK_OPTIMISATION)
     manifest = json.loads((entry / cache.MANIFEST).read_text())
     assert manifest['compile']['optimisation'] == '-O0'
     assert 'exceeded' in manifest['compile']['note']

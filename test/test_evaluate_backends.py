@@ -16,7 +16,7 @@ from numpy.testing import assert_allclose
 import pytest
 import symengine as se
 
-from serialdyn_ros.core import codegen
+from serialdyn_ros.core import codegen, compiler
 from serialdyn_ros.core.backends import available_backends, c
 from serialdyn_ros.core.description import load_system, system_from_document
 from serialdyn_ros.core.evaluate import compile_model
@@ -253,7 +253,7 @@ def test_printer_refuses_what_it_does_not_know():
 
 
 def test_without_a_compiler_the_model_falls_back(case51, monkeypatch):
-    monkeypatch.setattr(codegen, 'find_compiler', lambda: None)
+    monkeypatch.setattr(compiler, 'find_compiler', lambda: None)
     monkeypatch.setattr(c, '_compiled', weakref.WeakValueDictionary())
     numeric = compile_model(case51, backend='c')
     assert numeric.backend in ('llvm', 'lambda')
@@ -264,7 +264,7 @@ def test_without_a_compiler_the_model_falls_back(case51, monkeypatch):
 
 
 def test_a_present_compiler_gives_the_c_backend():
-    if codegen.find_compiler() is None:
+    if compiler.find_compiler() is None:
         pytest.skip('no C compiler here')
     assert available_backends()[0] == 'c'
 

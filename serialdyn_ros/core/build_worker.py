@@ -193,7 +193,7 @@ def build_in_child(document: Mapping[Any, Any], source: Optional[str], *, system
     :class:`BuildError` when the child failed or was stopped, and ValueError when the C
     backend is not available (nothing can be handed over: build in-process instead).
     """
-    from . import cache, codegen, pipeline
+    from . import cache, compiler, pipeline
     from .backends import resolve_backend
     from .description import system_from_document
 
@@ -211,7 +211,7 @@ def build_in_child(document: Mapping[Any, Any], source: Optional[str], *, system
         done = child.wait(timeout, should_stop, progress)
         key = str(done.get('key'))
         keys = [cache.cache_key(system, method, 'c', level)
-                for level in (codegen.OPTIMISATION, codegen.FALLBACK_OPTIMISATION)]
+                for level in (compiler.OPTIMISATION, compiler.FALLBACK_OPTIMISATION)]
         if key not in keys:
             raise BuildError('the build process derived another description (cache key '
                              f'{key[:12]}, expected {keys[0][:12]})')

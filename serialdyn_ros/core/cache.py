@@ -45,19 +45,20 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import hashlib
-import threading
-import time
 import json
 import os
 import platform
 import shutil
 import stat
 import tempfile
+import threading
 from typing import Any, Dict, List, Mapping, Optional, Set, Tuple
 
 import symengine as se
 
-from . import codegen
+from . import codegen, compiler
+from .cache_files import (CacheError, is_hex, path_problem, prepare_root, read_limited,
+                          remove_leftovers)
 
 FORMAT = 'serialdyn_ros-model-cache-2'
 MANIFEST = 'manifest.json'
@@ -70,14 +71,8 @@ _CORE_DIR = os.path.dirname(os.path.abspath(__file__))
 # The modules whose code decides what a compiled model computes (the description itself is
 # part of the key through its canonical form).
 CODE_FILES = ('arm.py', 'compose.py', 'direct.py', 'kinematics.py', 'modes.py', 'model.py',
-              'symbolic.py', 'expressions.py', 'codegen.py', 'model_info.py',
-              os.path.join('backends', 'c.py'))
-# A temporary directory whose creator is alive is left alone unless it is this old (seconds).
-LEFTOVER_AGE = 3600.0
-
-
-class CacheError(RuntimeError):
-    """Raise when a cache directory cannot be used."""
+              'symbolic.py', 'expressions.py', 'codegen.py', 'c_runtime.py', 'compiler.py',
+              'model_info.py', os.path.join('backends', 'c.py'))
 
 
 def default_cache_dir() -> str:
@@ -132,8 +127,8 @@ def code_version() -> str:
                 digest.update(name.encode() + b'\0')
                 with open(os.path.join(_CORE_DIR, name), 'rb') as handle:
                     digest.update(handle.read())
-        digest.update(f'{codegen.CODEGEN_VERSION}|{codegen.COMPILE_FLAGS}|'
-                      f'{codegen.TUNING_FLAGS}|{se.__version__}|{platform.machine()}|'
+        digest.update(f'{codegen.CODEGEN_VERSION}|{compiler.COMPILE_FLAGS}|'
+                      f'{compiler.TUNING_FLAGS}|{se.__version__}|{platform.machine()}|'
                       f'{_cpu_flags()}'.encode())
         _CODE_VERSION = digest.hexdigest()
     return _CODE_VERSION
@@ -151,9 +146,9 @@ def _cpu_flags() -> str:
     return platform.processor()
 
 
-def compiler_identity(compiler: Optional[str] = None) -> str:
+def compiler_identity(compiler_path: Optional[str] = None) -> str:
     """Return the compiler's resolved path, size and mtime (a cheap identity)."""
-    path = compiler or codegen.find_compiler()
+    path = compiler_path or compiler.find_compiler()
     if path is None:
         return 'none'
     real = os.path.realpath(path)
@@ -165,23 +160,23 @@ def compiler_identity(compiler: Optional[str] = None) -> str:
 
 
 def cache_key(system, method: str, backend: str,
-              optimisation: str = codegen.OPTIMISATION) -> str:
+              optimisation: str = compiler.OPTIMISATION) -> str:
     """Return the key of ``system`` by ``method`` for ``backend``, built at ``optimisation``."""
     parts = [FORMAT, description_fingerprint(system), method, backend, code_version(),
-             compiler_identity(), optimisation, ' '.join(codegen.TUNING_FLAGS), _cpu_flags()]
+             compiler_identity(), optimisation, ' '.join(compiler.TUNING_FLAGS), _cpu_flags()]
     return hashlib.sha256('\n'.join(parts).encode()).hexdigest()
 
 
-def compile_json(result: codegen.CompileResult) -> Dict[str, Any]:
+def compile_json(result: compiler.CompileResult) -> Dict[str, Any]:
     """Return the manifest's ``compile`` field for a compile result."""
     return {'optimisation': result.optimisation, 'flags': list(result.flags),
             'note': result.note}
 
 
-def compile_result(manifest: Mapping[str, Any]) -> codegen.CompileResult:
+def compile_result(manifest: Mapping[str, Any]) -> compiler.CompileResult:
     """Return how an entry's library was compiled, from its (verified) manifest."""
     doc = manifest['compile']
-    return codegen.CompileResult('', str(doc['optimisation']),
+    return compiler.CompileResult('', str(doc['optimisation']),
                                  tuple(str(f) for f in doc['flags']), str(doc['note']))
 
 
@@ -192,83 +187,12 @@ def manifest_digest(doc: Mapping[str, Any]) -> str:
                                      separators=(',', ':')).encode()).hexdigest()
 
 
-# -- trust checks -------------------------------------------------------------------------------
-def _private(st: os.stat_result, kind: str) -> Optional[str]:
-    """Return why a stat result is not a private file/dir of ours, or None if it is."""
-    if kind == 'dir' and not stat.S_ISDIR(st.st_mode):
-        return 'not a directory'
-    if kind == 'file' and not stat.S_ISREG(st.st_mode):
-        return 'not a regular file'
-    if st.st_uid != os.geteuid():
-        return f'owned by uid {st.st_uid}, not {os.geteuid()}'
-    if st.st_mode & 0o022:
-        return f'writable by group or others (mode {stat.S_IMODE(st.st_mode):o})'
-    return None
-
-
-def _check(path: str, kind: str) -> Optional[str]:
-    try:
-        st = os.lstat(path)
-    except OSError as exc:
-        return f'{exc.strerror or exc}'
-    if stat.S_ISLNK(st.st_mode):
-        return 'a symbolic link'
-    return _private(st, kind)
-
-
-def prepare_root(cache_dir: str) -> str:
-    """Create ``cache_dir`` (mode 0700) if needed and return why it is unusable, or ''."""
-    try:
-        os.makedirs(cache_dir, mode=0o700, exist_ok=True)
-    except OSError as exc:
-        return f'cannot create {cache_dir}: {exc.strerror or exc}'
-    problem = _check(cache_dir, 'dir')
-    if problem:
-        return f'cache directory {cache_dir} is {problem}'
-    try:
-        st = os.lstat(cache_dir)
-        if stat.S_IMODE(st.st_mode) & 0o077:
-            os.chmod(cache_dir, 0o700)
-    except OSError as exc:
-        return f'cannot restrict {cache_dir} to mode 0700: {exc.strerror or exc}'
-    return ''
-
-
-def _read_limited(path: str, limit: int) -> bytes:
-    flags = os.O_RDONLY | getattr(os, 'O_NOFOLLOW', 0)
-    fd = os.open(path, flags)
-    try:
-        st = os.fstat(fd)
-        problem = _private(st, 'file')
-        if problem:
-            raise CacheError(f'{os.path.basename(path)} is {problem}')
-        if st.st_size > limit:
-            raise CacheError(f'{os.path.basename(path)} is larger than {limit} bytes')
-        chunks, total = [], 0
-        while True:
-            chunk = os.read(fd, 1 << 20)
-            if not chunk:
-                break
-            total += len(chunk)
-            if total > limit:
-                raise CacheError(f'{os.path.basename(path)} is larger than {limit} bytes')
-            chunks.append(chunk)
-        return b''.join(chunks)
-    finally:
-        os.close(fd)
-
-
-def _is_hex(text: Any, length: int = 64) -> bool:
-    return (isinstance(text, str) and len(text) == length
-            and all(c in '0123456789abcdef' for c in text))
-
-
 def read_manifest(entry: str) -> Dict[str, Any]:
     """Return an entry's manifest, checked for form (raise :class:`CacheError` otherwise)."""
-    problem = _check(entry, 'dir')
+    problem = path_problem(entry, 'dir')
     if problem:
         raise CacheError(f'entry is {problem}')
-    raw = _read_limited(os.path.join(entry, MANIFEST), MAX_MANIFEST_BYTES)
+    raw = read_limited(os.path.join(entry, MANIFEST), MAX_MANIFEST_BYTES)
     try:
         doc = json.loads(raw.decode('utf-8'))
     except (UnicodeDecodeError, ValueError) as exc:
@@ -276,10 +200,10 @@ def read_manifest(entry: str) -> Dict[str, Any]:
     if not isinstance(doc, dict) or doc.get('format') != FORMAT:
         raise CacheError('manifest has another format')
     files = doc.get('files')
-    if (not isinstance(files, dict) or not _is_hex(files.get(SOURCE))
-            or not _is_hex(files.get(LIBRARY))):
+    if (not isinstance(files, dict) or not is_hex(files.get(SOURCE))
+            or not is_hex(files.get(LIBRARY))):
         raise CacheError("manifest lacks the files' SHA-256")
-    if not _is_hex(doc.get('key')) or not isinstance(doc.get('info'), dict):
+    if not is_hex(doc.get('key')) or not isinstance(doc.get('info'), dict):
         raise CacheError('manifest lacks key or info')
     if doc.get('manifest_sha256') != manifest_digest(doc):
         raise CacheError('manifest does not match its SHA-256 (edited?)')
@@ -306,55 +230,6 @@ _swept: Set[str] = set()
 _swept_lock = threading.Lock()
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def remove_leftovers(cache_dir: str) -> List[str]:
-    """
-    Remove temporary ``.tmp-*`` / ``.trash-*`` directories of dead stores; return their names.
-
-    A directory named ``.tmp-<pid>-...`` whose process is gone, or one older than
-    :data:`LEFTOVER_AGE` (or without a pid in its name and older than a minute), is left
-    from an interrupted store.  Only directories owned by this user are touched.
-    """
-    removed = []
-    try:
-        names = os.listdir(cache_dir)
-    except OSError:
-        return removed
-    now = time.time()
-    for name in names:
-        if not name.startswith(('.tmp-', '.trash-')):
-            continue
-        path = os.path.join(cache_dir, name)
-        try:
-            st = os.lstat(path)
-        except OSError:
-            continue
-        if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.geteuid():
-            continue
-        pid_text = name.split('-', 2)[1]
-        age = now - st.st_mtime
-        if not pid_text.isdigit():
-            stale = age > 60.0
-        elif int(pid_text) == os.getpid():
-            stale = False
-        else:
-            stale = not _pid_alive(int(pid_text)) or age > LEFTOVER_AGE
-        if stale:
-            shutil.rmtree(path, ignore_errors=True)
-            if not os.path.lexists(path):
-                removed.append(name)
-    return removed
-
-
 def _sweep_once(cache_dir: str) -> None:
     """Remove leftovers the first time this process uses ``cache_dir``."""
     real = os.path.realpath(cache_dir)
@@ -362,7 +237,7 @@ def _sweep_once(cache_dir: str) -> None:
         if real in _swept:
             return
         _swept.add(real)
-    if _check(cache_dir, 'dir') is None:
+    if path_problem(cache_dir, 'dir') is None:
         remove_leftovers(cache_dir)
 
 
@@ -373,7 +248,7 @@ def load(cache_dir: str, key: str) -> Loaded:
     Return ``Loaded('hit', manifest=..., library=<verified bytes>)``, or a miss
     (``absent``, ``invalid``, ``untrusted``, ``unusable``) whose ``note`` says why.
     """
-    root_problem = _check(cache_dir, 'dir')
+    root_problem = path_problem(cache_dir, 'dir')
     if root_problem:
         if not os.path.lexists(cache_dir):
             return Loaded('absent', 'no cache directory yet')
@@ -397,10 +272,10 @@ def _verified(entry: str, key: str) -> Tuple[Dict[str, Any], bytes]:
     manifest = read_manifest(entry)
     if manifest['key'] != key:
         raise CacheError('manifest key does not match the entry')
-    library = _read_limited(os.path.join(entry, LIBRARY), MAX_LIBRARY_BYTES)
+    library = read_limited(os.path.join(entry, LIBRARY), MAX_LIBRARY_BYTES)
     if hashlib.sha256(library).hexdigest() != manifest['files'][LIBRARY]:
         raise CacheError('library does not match its SHA-256')
-    source = _read_limited(os.path.join(entry, SOURCE), MAX_SOURCE_BYTES)
+    source = read_limited(os.path.join(entry, SOURCE), MAX_SOURCE_BYTES)
     if hashlib.sha256(source).hexdigest() != manifest['files'][SOURCE]:
         raise CacheError('source does not match its SHA-256')
     return manifest, library
@@ -524,7 +399,7 @@ def list_entries(cache_dir: Optional[str] = None) -> List[Dict[str, Any]]:
         return []
     out = []
     for name in sorted(os.listdir(root)):
-        if not _is_hex(name):
+        if not is_hex(name):
             continue
         path = os.path.join(root, name)
         item: Dict[str, Any] = {'key': name, 'path': path, 'bytes': _size(path)}
@@ -551,7 +426,7 @@ def clear(cache_dir: Optional[str] = None) -> int:
     removed = 0
     for name in os.listdir(root):
         path = os.path.join(root, name)
-        if not (_is_hex(name) or name.startswith(('.tmp-', '.trash-'))):
+        if not (is_hex(name) or name.startswith(('.tmp-', '.trash-'))):
             continue
         try:
             st = os.lstat(path)
@@ -563,7 +438,7 @@ def clear(cache_dir: Optional[str] = None) -> int:
             shutil.rmtree(path, ignore_errors=True)
         else:
             os.unlink(path)
-        removed += _is_hex(name)
+        removed += is_hex(name)
     return removed
 
 

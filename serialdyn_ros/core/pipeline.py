@@ -45,7 +45,7 @@ deriving anything, a miss derives, generates C, compiles it and stores the entry
 directory that cannot be written is not an error: the model is built in memory and the
 report's ``cache_status`` / ``cache_note`` say so (the node logs them).
 
-When ``-O2`` does not finish within :data:`~serialdyn_ros.core.codegen.COMPILE_TIMEOUT`
+When ``-O2`` does not finish within :data:`~serialdyn_ros.core.compiler.COMPILE_TIMEOUT`
 the library is built at ``-O0``; the report says so (``optimisation``, ``cache_note``:
 "built at -O0 because -O2 exceeded 120 s") and the library is stored under the ``-O0``
 key, never under the ``-O2`` one.  A look-up tries the ``-O2`` key first and serves an
@@ -76,7 +76,7 @@ import time
 from types import MappingProxyType
 from typing import Any, Dict, Mapping, NamedTuple, Optional, Tuple
 
-from . import cache, codegen
+from . import cache, codegen, compiler
 from .arm import ArmModel, derive_arm
 from .clamped_mass import tip_loads
 from .backends import build_kernels, KernelBuild, load_compiled, Progress, resolve_backend
@@ -112,7 +112,7 @@ class BuildReport:
     @property
     def degraded(self) -> bool:
         """Return True when the library was built below the requested optimisation."""
-        return bool(self.optimisation) and self.optimisation != codegen.OPTIMISATION
+        return bool(self.optimisation) and self.optimisation != compiler.OPTIMISATION
 
     def to_json(self) -> Dict[str, Any]:
         """Return a JSON-ready dictionary."""
@@ -182,7 +182,7 @@ def symbolic_model(system: System, method: str = 'composed') -> SystemModel:
 
 
 def _report(status: str, note: str, backend: str, method: str, seconds: Dict[str, float],
-            compiled: Optional[codegen.CompileResult] = None, key: str = '') -> BuildReport:
+            compiled: Optional[compiler.CompileResult] = None, key: str = '') -> BuildReport:
     return BuildReport(
         cache_status=status, cache_note=note, backend=backend, method=method,
         seconds=MappingProxyType(dict(seconds)),
@@ -204,7 +204,7 @@ def _look_up(system: System, method: str, cache_dir: str, seconds: Dict[str, flo
     """Try the -O2 key, then the -O0 key; return (built or None, the -O2 look-up, note)."""
     notes = []
     first: Optional[cache.Loaded] = None
-    levels = (codegen.OPTIMISATION, codegen.FALLBACK_OPTIMISATION)
+    levels = (compiler.OPTIMISATION, compiler.FALLBACK_OPTIMISATION)
     for level in levels if accept_fallback else levels[:1]:
         key = cache.cache_key(system, method, 'c', level)
         found = cache.load(cache_dir, key)
@@ -219,7 +219,7 @@ def _look_up(system: System, method: str, cache_dir: str, seconds: Dict[str, flo
                 note = found.note
                 if compiled.note:
                     note += f' ({compiled.note}; `serialdyn cache clear` retries '\
-                            f'{codegen.OPTIMISATION})'
+                            f'{compiler.OPTIMISATION})'
                 return (BuiltModel(numeric, _report('hit', note, 'c', method, seconds,
                                                     compiled, key)), found, '')
         if first is None:
@@ -313,10 +313,10 @@ def _store(system: System, method: str, cache_dir: str, build: KernelBuild,
         status = 'rebuilt'
     if found.status == 'untrusted':
         status = 'untrusted'
-    if status in ('stored', 'rebuilt') and compiled.optimisation == codegen.OPTIMISATION:
+    if status in ('stored', 'rebuilt') and compiled.optimisation == compiler.OPTIMISATION:
         # A full -O2 build supersedes a degraded entry of the same description.
         cache.remove_entry(cache_dir, cache.cache_key(system, method, 'c',
-                                                      codegen.FALLBACK_OPTIMISATION))
+                                                      compiler.FALLBACK_OPTIMISATION))
     notes = [n for n in (compiled.note, note, stored_note) if n]
     seconds['total'] = time.perf_counter() - start
     return _report(status, '; '.join(notes), 'c', method, seconds, compiled, key)

@@ -26,7 +26,7 @@ from typing import Callable, Dict, Optional, Sequence, Tuple, Union
 import symengine as se
 
 from . import c, lambdify
-from .. import codegen
+from .. import codegen, compiler
 from ..model import SystemModel
 from ..model_info import model_info, ModelInfo, parameter_symbols
 
@@ -78,7 +78,7 @@ class KernelBuild:
     kernels: Kernels
     info: ModelInfo
     source: Optional[codegen.GeneratedSource] = None
-    compiled: Optional[codegen.CompileResult] = None
+    compiled: Optional[compiler.CompileResult] = None
     note: str = ''
     seconds: Dict[str, float] = field(default_factory=dict)
 

@@ -35,7 +35,7 @@ import weakref
 
 import numpy as np
 
-from .. import codegen
+from .. import codegen, compiler
 from ..model_info import ModelInfo
 from ..terms import BatchTerms, Data, new_batch_terms, pointer
 
@@ -120,7 +120,7 @@ class SharedLibrary:
     def __init__(self, path: str, owned: bool) -> None:
         """Load ``path`` (``owned``: a private file to remove when unloaded)."""
         self.path = path
-        self.compile_result: Optional[codegen.CompileResult] = None
+        self.compile_result: Optional[compiler.CompileResult] = None
         # PyDLL keeps the GIL during the (short) per-state calls; CDLL releases it for batches.
         self.per_state = ctypes.PyDLL(path)
         self.batch = ctypes.CDLL(path)
@@ -135,7 +135,7 @@ _library_lock = threading.Lock()
 
 
 def compile_library(source: codegen.GeneratedSource
-                    ) -> Tuple[SharedLibrary, codegen.CompileResult]:
+                    ) -> Tuple[SharedLibrary, compiler.CompileResult]:
     """
     Compile ``source`` into the private directory and load it (shared while it is in use).
 
@@ -149,7 +149,7 @@ def compile_library(source: codegen.GeneratedSource
         fd, path = tempfile.mkstemp(prefix=f'{digest[:16]}-', suffix='.so', dir=private_dir())
         os.close(fd)
         try:
-            result = codegen.compile_source(source.text, path)
+            result = compiler.compile_source(source.text, path)
             library = SharedLibrary(path, owned=True)
         except BaseException:
             _unload((), path)
