@@ -394,8 +394,8 @@ def command_derive(args: argparse.Namespace) -> int:
 
 
 def _number_text(value) -> str:
-    from .core.printing import _number_or_text
-    shown = _number_or_text(value)
+    from .core.printing import number_or_text
+    shown = number_or_text(value)
     return repr(shown) if isinstance(shown, float) else str(shown)
 
 

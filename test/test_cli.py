@@ -24,7 +24,6 @@ from sympy.parsing.sympy_parser import parse_expr
 import yaml
 
 from serialdyn_ros import cli
-from serialdyn_ros.core import printing
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 CONFIG = REPO_ROOT / 'config'
@@ -511,42 +510,3 @@ def test_bench_forwards_its_arguments(capsys):
     """Pass the bench arguments to the benchmark runner (here: its --help)."""
     status, out, _ = run(capsys, 'bench', '--help')
     assert status == 0 and '--quick' in out
-
-
-# -- the printers' simplification -------------------------------------------------------------
-
-a, b, c = sympy.symbols('a b c')
-
-
-def test_fast_simplify_recombines_angle_sums():
-    """sin(a)cos(b) + cos(a)sin(b) becomes sin(a + b); products keep their factors."""
-    expr = sympy.sin(a) * sympy.cos(b) + sympy.cos(a) * sympy.sin(b)
-    assert printing.fast_simplify(expr) == sympy.sin(a + b)
-    expr = c * (sympy.cos(a) * sympy.cos(b) - sympy.sin(a) * sympy.sin(b)) * sympy.sin(a)
-    assert printing.fast_simplify(expr) == c * sympy.sin(a) * sympy.cos(a + b)
-
-
-def test_fast_simplify_finds_squares_of_angle_sums():
-    """cos(a)^2 + cos(b)^2 - 2 cos(a) cos(b) cos(a + b) is sin(a + b)^2."""
-    expr = (sympy.cos(a) ** 2 + sympy.cos(b) ** 2
-            - 2 * sympy.cos(a) * sympy.cos(b) * sympy.cos(a + b))
-    assert printing.fast_simplify(expr) == sympy.sin(a + b) ** 2
-
-
-def test_simplify_falls_back_when_over_budget():
-    """An entry over its time budget is kept less simplified (and reported), never hangs."""
-    expr = sympy.expand((sympy.sin(a) + sympy.cos(b) + c) ** 6)
-    with printing.Simplifier('full', timeout_s=1e-3, workers=1) as simplifier:
-        result = simplifier.simplify(expr, 'X[1,1]')
-        assert [f[0] for f in simplifier.fallbacks] == ['X[1,1]']
-    point = {a: 0.3, b: -1.1, c: 0.7}
-    assert math.isclose(float(result.subs(point)), float(expr.subs(point)), rel_tol=1e-12)
-
-
-def test_simplify_full_is_not_longer_than_fast():
-    """'full' returns a form at most as long as 'fast', equal in value."""
-    expr = sympy.expand((sympy.sin(a) ** 2 + sympy.cos(a) ** 2) * (c + 1) ** 2)
-    full = printing.simplify_expr(expr, 'full', timeout_s=60)
-    fast = printing.simplify_expr(expr, 'fast', timeout_s=60)
-    assert sympy.count_ops(full) <= sympy.count_ops(fast)
-    assert sympy.expand(full - (c + 1) ** 2) == 0

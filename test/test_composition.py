@@ -12,7 +12,7 @@ gravity symbols) and of the potential difference is reduced to a canonical form 
 
 * fully symbolic (all parameters and beam-mode constants kept as symbols) for the paper's
   cases 5.1 and 5.2 (with and without tip rotation), with the core's
-  :func:`serialdyn_ros.core.symbolic.reduce_pythagorean`, and for C of case 5.1;
+  :func:`serialdyn_ros.core.trig.reduce_pythagorean`, and for C of case 5.1;
 * for every variant of :mod:`systems`, with the coordinates symbolic but the parameters and
   beam constants replaced by random rationals and every constant angle (rpy, parameter
   angles) by a random rational point :math:`((1-t^2)/(1+t^2), 2t/(1+t^2))` of the unit
@@ -41,7 +41,8 @@ import pytest
 import symengine as se
 import sympy
 
-from serialdyn_ros.core.symbolic import reduce_pythagorean, to_sympy
+from serialdyn_ros.core.symbolic import to_sympy
+from serialdyn_ros.core.trig import reduce_pythagorean
 import systems
 
 VARIANTS = tuple(systems.VARIANTS)

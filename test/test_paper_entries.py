@@ -38,8 +38,9 @@ import sympy
 
 from serialdyn_ros.core.compose import compose
 from serialdyn_ros.core.description import load_system, read_document, system_from_document
-from serialdyn_ros.core.printing import fast_simplify
-from serialdyn_ros.core.symbolic import reduce_pythagorean, to_sympy
+from serialdyn_ros.core.simplify import fast_simplify
+from serialdyn_ros.core.symbolic import to_sympy
+from serialdyn_ros.core.trig import reduce_pythagorean
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 

@@ -56,7 +56,8 @@ from .clamped_mass import tip_loads
 from .description import System
 from .model import SystemModel
 from .symbolic import (block_diagonal, christoffel_from_derivatives, is_zero_matrix,
-                       reduce_matrix, symmetric_derivatives)
+                       symmetric_derivatives)
+from .trig import reduce_matrix
 
 
 @dataclass(frozen=True)

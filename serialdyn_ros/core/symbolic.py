@@ -22,7 +22,7 @@ skew-symmetric :math:`\dot M - 2C`.
 
 from __future__ import annotations
 
-from typing import Any, Dict, List, Sequence
+from typing import Any, List, Sequence
 
 import symengine as se
 from symengine.lib.symengine_wrapper import sympy2symengine
@@ -90,43 +90,6 @@ def to_sympy(expr: se.Basic) -> sympy.Expr:
 def from_sympy(expr: sympy.Expr) -> se.Basic:
     """Convert a sympy expression into symengine (object conversion, no text)."""
     return sympy2symengine(expr)
-
-
-def reduce_pythagorean(expr: sympy.Expr) -> sympy.Expr:
-    """
-    Return ``expr`` expanded and reduced modulo ``sin(x)**2 + cos(x)**2 = 1``.
-
-    Every sine of an argument ``x`` is left at most linear, which is a canonical form for
-    polynomials in sines and cosines: two such expressions are equal iff their reductions are.
-    """
-    expr = sympy.expand(expr)
-    trig = expr.atoms(sympy.sin, sympy.cos)
-    args = sorted({t.args[0] for t in trig}, key=sympy.default_sort_key)
-    if not args:
-        return expr
-    s_syms = {a: sympy.Dummy(f's{k}') for k, a in enumerate(args)}
-    c_syms = {a: sympy.Dummy(f'c{k}') for k, a in enumerate(args)}
-    forward: Dict[sympy.Expr, sympy.Expr] = {}
-    for a in args:
-        forward[sympy.sin(a)] = s_syms[a]
-        forward[sympy.cos(a)] = c_syms[a]
-    poly_expr = sympy.expand(expr.xreplace(forward))
-    for a in args:
-        s, c = s_syms[a], c_syms[a]
-        poly_expr = sympy.expand(poly_expr.replace(
-            lambda e, s=s: e.is_Pow and e.base == s and e.exp.is_Integer and e.exp >= 2,
-            lambda e, s=s, c=c: s ** (int(e.exp) % 2) * (1 - c ** 2) ** (int(e.exp) // 2)))
-    back = {v: k for k, v in forward.items()}
-    return sympy.expand(poly_expr.xreplace(back))
-
-
-def reduce_matrix(M: se.DenseMatrix) -> se.DenseMatrix:
-    """Return ``M`` with every entry reduced by :func:`reduce_pythagorean`."""
-    out = se.zeros(M.rows, M.cols)
-    for r in range(M.rows):
-        for c in range(M.cols):
-            out[r, c] = from_sympy(reduce_pythagorean(to_sympy(M[r, c])))
-    return out
 
 
 def is_zero_matrix(M: se.DenseMatrix) -> bool:
