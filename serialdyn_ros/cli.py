@@ -44,19 +44,16 @@ import os
 from pathlib import Path
 import platform
 import sys
-import time
-from typing import Dict, Iterable, List, Mapping, NoReturn, Optional, Sequence
+from typing import Dict, List, NoReturn, Optional, Sequence
 
 import numpy as np
 
-PROG = 'serialdyn'
+from .cli_arguments import (
+    checked_settings, CliError, join_number_lists, one_line, parse_numbers, print_warnings,
+    PROG, state_vector)
+
 PACKAGE = 'serialdyn_ros'
-NUMBER_LIST_OPTIONS = ('--q', '--qd', '--qdd', '--gravity')
 DEFAULT_REPEAT = 3
-
-
-class CliError(Exception):
-    """Report a user error; the message becomes the one stderr line."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -133,123 +130,6 @@ def load(spec: str, settings: Optional[Sequence[Sequence[str]]] = None):
     if not settings:
         print_warnings(system.warnings)
     return system
-
-
-# -- numbers -----------------------------------------------------------------------------
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
-def join_number_lists(argv: Sequence[str]) -> List[str]:
-    """
-    Return ``argv`` with the words after a number-list option joined: ``--q=a,b,c``.
-
-    argparse takes ``-1e-3`` for an option; here every word that parses as a number, or
-    does not start with ``-``, belongs to the list.
-    """
-    out: List[str] = []
-    k = 0
-    while k < len(argv):
-        word = argv[k]
-        if word == '--':
-            out.extend(argv[k:])
-            break
-        if word in NUMBER_LIST_OPTIONS:
-            values = []
-            k += 1
-            while k < len(argv) and argv[k] != '--' and (
-                    not argv[k].startswith('-') or _is_number(argv[k])):
-                values.append(argv[k])
-                k += 1
-            out.append(f'{word}={",".join(values)}' if values else word)
-            continue
-        out.append(word)
-        k += 1
-    return out
-
-
-def parse_numbers(words: Optional[Sequence[str]], option: str) -> Optional[List[float]]:
-    """Return the finite numbers of ``words`` (each may hold comma-separated values)."""
-    if words is None:
-        return None
-    values = []
-    for word in words:
-        for item in word.split(','):
-            item = item.strip()
-            values.append(_finite_number(item, f'{option}: {item!r}'))
-    return values
-
-
-def _finite_number(text: str, what: str) -> float:
-    """Return ``text`` as a finite float; ``what`` starts the error message."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise CliError(f'{what} is not a number') from None
-    if not math.isfinite(value):
-        raise CliError(f'{what} is not a finite number')
-    return value
-
-
-def state_vector(words: Optional[Sequence[str]], option: str,
-                 coordinates: Sequence[str]) -> np.ndarray:
-    """Return the state given after ``option``, zeros if omitted; check its length."""
-    values = parse_numbers(words, option)
-    n = len(coordinates)
-    if values is None:
-        return np.zeros(n)
-    if len(values) != n:
-        raise CliError(f'{option}: expected {n} values, one per coordinate '
-                       f'({", ".join(coordinates)}), got {len(values)}')
-    return np.asarray(values, dtype=float)
-
-
-def parse_settings(items: Optional[Sequence[Sequence[str]]],
-                   parameters: Mapping[str, float]) -> Dict[str, float]:
-    """Return the ``NAME=VALUE`` overrides; names must be parameters of the system."""
-    values: Dict[str, float] = {}
-    for group in items or ():
-        for item in group:
-            name, sep, text = item.partition('=')
-            name, text = name.strip(), text.strip()
-            if not sep or not name or not text:
-                raise CliError(f'--set: expected NAME=VALUE, got {item!r}')
-            if name not in parameters:
-                known = ', '.join(sorted(parameters)) or 'none'
-                raise CliError(f'--set: unknown parameter {name!r} (parameters: {known})')
-            values[name] = _finite_number(text, f'--set: {name}={text!r}')
-    return values
-
-
-def checked_settings(items: Optional[Sequence[Sequence[str]]], system) -> Dict[str, float]:
-    """
-    Return the ``--set`` overrides after the description's value checks at these values.
-
-    The checks are the loader's (:meth:`~serialdyn_ros.core.schema.System.with_values`):
-    a value that makes a mass negative or an inertia not positive semi-definite is
-    refused naming the field.  With ``items``, the warnings at these values are printed
-    (:func:`load` prints the others).
-    """
-    from .core.description import DescriptionError
-    overrides = parse_settings(items, system.parameters)
-    try:
-        checked = system.with_values(overrides)
-    except DescriptionError as error:
-        raise CliError(f'--set: {error}') from None
-    if items:
-        print_warnings(checked.warnings)     # load() left them to the values set here
-    return overrides
-
-
-def print_warnings(warnings: Iterable[str]) -> None:
-    """Print description warnings to stderr, one line each."""
-    for warning in warnings:
-        print(f'{PROG}: warning: {_one_line(warning)}', file=sys.stderr)
 
 
 def _finite(document: object, where: str = 'result') -> None:
@@ -393,118 +273,22 @@ def command_derive(args: argparse.Namespace) -> int:
     return 0
 
 
-def _number_text(value) -> str:
-    from .core.printing import number_or_text
-    shown = number_or_text(value)
-    return repr(shown) if isinstance(shown, float) else str(shown)
-
-
-def system_info(system) -> Dict[str, object]:
-    """Return the description of ``system`` shown by ``serialdyn info``."""
-    from .core.clamped_mass import tip_loads
-    from .core.modes import beam_constants
-    from .core.printing import describe_constant
-    loads = tip_loads(system)
-    coordinates = []
-    for arm_key, arm in (('large_arm', system.large_arm), ('small_arm', system.small_arm)):
-        for joint in arm.moving_joints:
-            coordinates.append({'name': joint.name, 'arm': arm.name, 'kind':
-                                f'{joint.type} joint', 'link': joint.link.name})
-        for joint in arm.joints:
-            for mode in joint.link.coordinate_names:
-                coordinates.append({'name': mode, 'arm': arm.name, 'kind': 'modal coordinate',
-                                    'link': joint.link.name})
-    actuated = list(system.large_arm.joint_names + system.small_arm.joint_names)
-    values = {}
-    for arm in (system.large_arm, system.small_arm):
-        for joint in arm.joints:
-            if joint.link.is_flexible:
-                values.update(beam_constants(joint.link, loads.get(joint.link.name)).values)
-    constants = {}
-    for symbol, value in sorted(values.items(), key=lambda kv: str(kv[0])):
-        constants[str(symbol)] = {'value': _number_text(value),
-                                  'meaning': describe_constant(str(symbol))}
-    return {
-        'system': system.name,
-        'source': system.source,
-        'large_arm': system.large_arm.name,
-        'small_arm': system.small_arm.name,
-        'coordinates': coordinates,
-        'actuated': actuated,
-        'gravity': [str(g) for g in system.gravity],
-        'parameters': {k: float(v) for k, v in sorted(system.parameters.items())},
-        'constants': constants,
-    }
-
-
 def command_info(args: argparse.Namespace) -> int:
     """Print the coordinates, actuated joints, parameters and beam constants."""
+    from .core.reports import info_text, system_info
     info = system_info(load(args.system))
     if args.format == 'json':
         sys.stdout.write(json.dumps(info, indent=1) + '\n')
-        return 0
-    lines = [f'system: {info["system"]} ({info["source"]})',
-             f'large arm: {info["large_arm"]}, small arm: {info["small_arm"]}',
-             f'coordinates ({len(info["coordinates"])}, in model order):']
-    width = max(len(c['name']) for c in info['coordinates'])
-    for k, c in enumerate(info['coordinates'], start=1):
-        lines.append(f'  q{k:<3d}{c["name"]:<{width}}  {c["kind"]} of {c["arm"]} '
-                     f'(link {c["link"]})')
-    lines.append(f'actuated joints ({len(info["actuated"])}, the columns of B): '
-                 + ', '.join(info['actuated']))
-    lines.append(f'gravity: [{", ".join(info["gravity"])}]')
-    lines.append(f'parameters ({len(info["parameters"])}):')
-    width = max((len(k) for k in info['parameters']), default=0)
-    for name, value in info['parameters'].items():
-        lines.append(f'  {name:<{width}} = {value!r}')
-    if info['constants']:
-        lines.append(f'beam constants ({len(info["constants"])}):')
-        width = max(len(k) for k in info['constants'])
-        for name, entry in info['constants'].items():
-            lines.append(f'  {name:<{width}} = {entry["value"]}  ({entry["meaning"]})')
     else:
-        lines.append('beam constants: none (no flexible links)')
-    sys.stdout.write('\n'.join(lines) + '\n')
+        sys.stdout.write(info_text(info))
     return 0
-
-
-def _best_times(build, repeat: int) -> Dict[str, float]:
-    """Return the best wall times (s) of ``build()`` (M and G), then its ``coriolis()``."""
-    best_mg = best_c = best_total = math.inf
-    for _ in range(repeat):
-        start = time.perf_counter()
-        model = build()
-        middle = time.perf_counter()
-        model.coriolis()
-        end = time.perf_counter()
-        best_mg = min(best_mg, middle - start)
-        best_c = min(best_c, end - middle)
-        best_total = min(best_total, end - start)
-    return {'M_G': best_mg, 'C': best_c, 'total': best_total}
-
-
-def measure_derivation(system, repeat: int = DEFAULT_REPEAT) -> Dict[str, Dict[str, float]]:
-    """Return the best wall times (s) of deriving M and G, then C, by both routes."""
-    from .core.clamped_mass import tip_loads
-    from .core.compose import arm_moments, compose_models, mount_metric
-    from .core.pipeline import arm_model, derive, METHODS
-    result = {method: _best_times(lambda m=method: derive(system, m), repeat)
-              for method in METHODS}
-    # Composition from arm models derived (with their own C) beforehand.
-    loads = tip_loads(system)
-    large, small = arm_model(system.large_arm, loads), arm_model(system.small_arm, loads)
-    large.coriolis()
-    small.coriolis()
-    arm_moments(small)
-    mount_metric(large)
-    result['composed_cached'] = _best_times(
-        lambda: compose_models(system, large, small), repeat)
-    return result
 
 
 def command_time(args: argparse.Namespace) -> int:
     """Print the derivation times of the composed and direct routes."""
     import symengine
+
+    from .core.reports import derivation_times_text, measure_derivation
     if args.repeat < 1:
         raise CliError(f'--repeat: must be at least 1, got {args.repeat}')
     system = load(args.system)
@@ -515,26 +299,8 @@ def command_time(args: argparse.Namespace) -> int:
         document = {'system': system.name, 'coordinates': len(system.coordinate_names),
                     'repeat': args.repeat, 'environment': environment, 'seconds': times}
         sys.stdout.write(json.dumps(document, indent=1) + '\n')
-        return 0
-    composed, direct = times['composed'], times['direct']
-    ratio = composed['total'] / direct['total'] if direct['total'] > 0 else math.inf
-    lines = [f'derivation time of {system.name} ({len(system.coordinate_names)} coordinates): '
-             f'best of {args.repeat} runs, wall clock',
-             environment, '',
-             f'{"route":<10}{"derive [s]":>12}{"C [s]":>10}{"M, G and C [s]":>17}']
-    labels = {'composed': 'composed', 'composed_cached': 'composed*', 'direct': 'direct'}
-    for method in ('composed', 'composed_cached', 'direct'):
-        row = times[method]
-        lines.append(f'{labels[method]:<10}{row["M_G"]:>12.3f}{row["C"]:>10.3f}'
-                     f'{row["total"]:>17.3f}')
-    cached = times['composed_cached']['total']
-    speedup = direct['total'] / cached if cached > 0 else math.inf
-    lines += ['', f'M, G and C: composed / direct = {ratio:.2f} (from scratch)',
-              f'speed-up of composed* over direct: {speedup:.2f}x',
-              '(composed* = composed from the two arm models derived beforehand, with their',
-              'own C: the paper\'s "previously known" models)',
-              'derive returns M, G, K and B; C is built afterwards (lazily) by both routes.']
-    sys.stdout.write('\n'.join(lines) + '\n')
+    else:
+        sys.stdout.write(derivation_times_text(system, times, args.repeat, environment))
     return 0
 
 
@@ -638,14 +404,14 @@ def command_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def _default_cache_dir() -> Optional[str]:
-    """Return the default model cache directory, or None without the cache module."""
-    cache = _optional_module(f'{PACKAGE}.core.cache')
-    return cache.default_cache_dir() if cache is not None else None
+def _default_cache_dir() -> str:
+    """Return the default model cache directory."""
+    from .core.cache import default_cache_dir
+    return default_cache_dir()
 
 
 def _optional_module(name: str):
-    """Return the module ``name``, or None if it does not exist."""
+    """Return the module ``name``, or None if it does not exist (``bench`` off the tree)."""
     try:
         return importlib.import_module(name)
     except ModuleNotFoundError as error:
@@ -656,13 +422,8 @@ def _optional_module(name: str):
 
 def command_cache(args: argparse.Namespace) -> int:
     """List or clear the model cache."""
-    cache = _optional_module(f'{PACKAGE}.core.cache')
-    if cache is None:
-        raise CliError('the model cache is not available in this installation '
-                       f'({PACKAGE}.core.cache is missing)')
-    action = getattr(cache, f'cli_{args.action}', None)
-    if action is None:
-        raise CliError(f'cache {args.action}: not supported by {PACKAGE}.core.cache')
+    from .core import cache
+    action = {'list': cache.cli_list, 'clear': cache.cli_clear}[args.action]
     try:
         return int(action(args.cache_dir) or 0)
     except OSError as error:
@@ -806,10 +567,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _one_line(message: str) -> str:
-    return ' '.join(str(message).split())
-
-
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run the command line ``argv`` (default ``sys.argv[1:]``); return the exit status."""
     from .core.description import DescriptionError
@@ -823,7 +580,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except SystemExit as stop:  # --help
         return stop.code if isinstance(stop.code, int) else 0
     except (CliError, DescriptionError) as error:
-        print(f'{PROG}: error: {_one_line(error)}', file=sys.stderr)
+        print(f'{PROG}: error: {one_line(error)}', file=sys.stderr)
         return 2
     except BrokenPipeError:
         try:
