@@ -57,10 +57,13 @@ import math
 import os
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Mapping, Optional, Sequence, Tuple, TYPE_CHECKING, Union
 import uuid
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .evaluate import NumericModel
 
 MISSING_MATPLOTLIB = ('plotting needs matplotlib: pip install matplotlib '
                       "(or pip install 'serialdyn_ros[plot]')")
@@ -196,7 +199,7 @@ def _state_text(q: np.ndarray, width: int = 90) -> str:
     return '\n'.join(lines)
 
 
-def inertia_figure(numeric_model, q: Optional[Sequence[float]] = None, *,
+def inertia_figure(numeric_model: NumericModel, q: Optional[Sequence[float]] = None, *,
                    coupling_panel: bool = True, title: Optional[str] = None):
     r"""
     Return a matplotlib figure of the mass matrix of ``numeric_model`` at ``q``.
@@ -220,8 +223,7 @@ def inertia_figure(numeric_model, q: Optional[Sequence[float]] = None, *,
     n_large = blocks['M_L'].shape[0]
     n_small = n - n_large
     names = list(numeric_model.coordinates)
-    system = getattr(numeric_model, 'system', None)
-    system_name = getattr(system, 'name', None) or 'system'
+    system_name = numeric_model.system.name
 
     panels = 2 if coupling_panel and n_large > 0 else 1
     cell = 0.6 if n <= 10 else max(0.3, 6.0 / n)
