@@ -93,11 +93,11 @@ def test_eval_prints_one_json_object_with_the_right_shapes(capsys, system):
 
 @pytest.mark.parametrize('system', [MOBILE, MACRO])
 def test_eval_forces_and_energies_follow_from_the_printed_matrices(capsys, system):
-    """generalized_forces = M qdd + C qd + K q + G and T = qd^T M qd / 2, from the output."""
+    """generalized_forces = M qdd + C qd + D qd + K q + G, T = qd^T M qd / 2, from the output."""
     q, qd, qdd = random_state(2)
     doc = evaluate(capsys, system, q, qd, qdd)
-    M, C, K, G = (np.array(doc[k]) for k in ('M', 'C', 'K', 'G'))
-    assert_allclose(doc['generalized_forces'], M @ qdd + C @ qd + K @ q + G,
+    M, C, D, K, G = (np.array(doc[k]) for k in ('M', 'C', 'D', 'K', 'G'))
+    assert_allclose(doc['generalized_forces'], M @ qdd + C @ qd + D @ qd + K @ q + G,
                     rtol=1e-12, atol=1e-10)
     assert_allclose(doc['kinetic_energy'], 0.5 * qd @ M @ qd, rtol=1e-12, atol=1e-12)
     assert_allclose(doc['potential_energy'], doc['gravity_potential_energy']
