@@ -151,10 +151,11 @@ def main(argv=None) -> int:
     body = (f'{text}\n\nSystems:\n{notes}\n\nThe composed row is what `build_model` gives '
             'by default; "direct-route code" compiles the directly derived M (identical '
             'numbers, different expression trees).  Pinocchio returns views of its own '
-            '`Data`; `evaluate(out=terms)` likewise writes into a preallocated buffer, and '
-            'the batch rows write into preallocated arrays (`out=`) as the Pinocchio loop '
-            'does, except the row that says "allocating".  The batch kernel evaluates '
-            f'{max(v["lanes"] for v in figures.values())} states at once (SIMD lanes).')
+            '`Data`; `evaluate(out=data)` likewise writes into a `Data` from '
+            '`create_data()`, and the batch rows write into preallocated arrays (`out=`) '
+            'as the Pinocchio loop does, except the row that says "allocating".  The '
+            f'batch kernel evaluates {max(v["lanes"] for v in figures.values())} states at '
+            'once (SIMD lanes).')
     common.publish(args, 'evaluate', 'Numeric evaluation vs Pinocchio (targets 1, 2)', body,
                    COMMAND)
     return 0
