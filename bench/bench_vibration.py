@@ -58,8 +58,8 @@ def demo_executable() -> Path:
 def run_case(label: str, options: List[str], args, folder: Path) -> Dict[str, object]:
     """Run the demo once; return the paths of its summary and tracking record."""
     summary, record = folder / f'{label}.summary.json', folder / f'{label}.record.json'
-    command = [str(demo_executable()), '--config', 'macro_micro', '--realtime',
-               '--rate', f'{args.rate:g}', '--duration', f'{args.duration:g}',
+    command = [str(demo_executable()), '--config', 'macro_micro',
+               *([] if args.lockstep else ['--realtime']), '--rate', f'{args.rate:g}', '--duration', f'{args.duration:g}',
                '--impulse', args.impulse, '--json', str(summary),
                '--record-tracking', str(record), *options]
     if args.domain_id is not None:
@@ -159,6 +159,9 @@ def main(argv=None) -> int:
     parser.add_argument('--impulse', default='2,0,1000,0',
                         help='T,FX,FY,FZ of the tip pulse (default 2,0,1000,0)')
     parser.add_argument('--domain-id', type=int, default=None)
+    parser.add_argument('--lockstep', action='store_true',
+                        help='run the demo in lockstep (the law on exact sample instants) '
+                             'instead of free-running')
     parser.add_argument('--figure', default=None,
                         help='PNG of the modal coordinates (default docs/vibration_damping.png; '
                              'none in --quick mode)')
@@ -194,8 +197,9 @@ def main(argv=None) -> int:
             f'{common.status(ratio >= TARGETS["settling_ratio"])}',
             f'- SAM RMS after 2 s < 1 mrad (damped run): '
             f'{common.status(damped["micro_rms"] < TARGETS["micro_rms"])}']
+    mode = 'lockstep' if args.lockstep else 'free-running'
     body = (f'{text}\n\nFirst macro mode (joints held) {damped.get("omega", 0):.3g} rad/s; '
-            f'impulse {args.impulse} (T s, N in the tip frame, 10 ms); free-running at '
+            f'impulse {args.impulse} (T s, N in the tip frame, 10 ms); {mode} at '
             f'{args.rate:g} Hz, {args.duration:g} s per run.\n\n' + '\n'.join(checks))
     print(body, flush=True)
     figure = args.figure or (None if args.quick else str(common.ROOT / 'docs'
@@ -206,7 +210,8 @@ def main(argv=None) -> int:
                   str(cases[0]['record']), '--label', 'structural damping 0.005',
                   '--compare', f'inertial damping={cases[1]["record"]}', '--output', figure])
     common.publish(args, NAME, TITLE, body,
-                   f'python -m bench.bench_vibration --rate {args.rate:g}')
+                   f'python -m bench.bench_vibration --rate {args.rate:g}'
+                   + (' --lockstep' if args.lockstep else ''))
     return 0 if all(r['code'] == 0 for r in results) else 1
 
 

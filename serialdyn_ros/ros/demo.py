@@ -160,7 +160,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
                              'instead of lockstep')
     parser.add_argument('--prediction', type=float, default=None,
                         help='prediction_time of the dynamics node in seconds (default: '
-                             'half a period in lockstep, 0 with --realtime)')
+                             'half a period; with --realtime the node also predicts over '
+                             "each state's age)")
     parser.add_argument('--max-rms', type=float, default=None,
                         help='exit with code 2 if any joint RMS error exceeds this')
     parser.add_argument('--diverged', type=float, default=DEFAULT_DIVERGED,
@@ -421,11 +422,17 @@ def run(args: argparse.Namespace) -> int:
         reference_args += ['-p', 'amplitude:=[0.0]']     # hold the initial pose
     prediction = args.prediction
     if prediction is None:
-        prediction = 0.0 if args.realtime else 0.5 / args.rate
+        # the zero-order hold acts on average half a period after the state; free-running,
+        # the node also predicts over the state's age (latency_compensation)
+        prediction = 0.5 / args.rate
     commands = {
         'dynamics_node': ['--ros-args', *common, '-p', f'kp:=[{float(kp)}]',
                           '-p', f'kd:=[{float(kd)}]',
                           '-p', f'prediction_time:={float(prediction)}',
+                          # free-running: predict over each state's age, and a state that
+                          # waited behind a newer one is useless
+                          *(['-p', 'latency_compensation:=true', '-p', 'qos_depth:=1']
+                            if args.realtime else []),
                           *(damping_arguments() if args.damping else [])],
         'sim_node': ['--ros-args', *common, '-p', f'rate:={float(args.rate)}',
                      '-p', f'max_step:={preset["max_step"]}',
