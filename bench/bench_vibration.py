@@ -40,7 +40,7 @@ if __package__ in (None, ''):
 from bench import common  # noqa: E402
 
 NAME = 'vibration'
-TITLE = 'Vibration damping on the free-running macro/micro loop (issue #10)'
+TITLE = 'Vibration damping on the macro/micro loop (issue #10)'
 MICRO = ('sam_joint1', 'sam_joint2')
 TARGETS = {'zeta_damped': 0.10, 'zeta_structural': 0.01, 'settling_ratio': 5.0,
            'micro_rms': 1e-3}
@@ -182,12 +182,13 @@ def main(argv=None) -> int:
                      f'{r.get("monitor_hz") or 0:.0f} / {r.get("update_hz") or 0:.0f} Hz',
                      str(r['code'])))
     header = ('case', 'zeta_eff (mode 1)', 'settling to 5 %', 'SAM RMS after 2 s',
-              'peak |effort| (N m)', 'rate monitor / node', 'exit')
+              'peak effort (N m)', 'rate monitor / node', 'exit')
     text = common.table(rows, header)
     structural, damped = results
     checks = []
     if 'zeta' in damped and 'zeta' in structural:
-        ratio = structural['settling'] / damped['settling'] if damped['settling'] else 0.0
+        settled = np.isfinite(damped['settling']) and damped['settling'] > 0.0
+        ratio = structural['settling'] / damped['settling'] if settled else float('nan')
         checks = [
             f'- zeta_eff with --damping >= {TARGETS["zeta_damped"]}: '
             f'{common.status(damped["zeta"] >= TARGETS["zeta_damped"])}',
@@ -210,7 +211,8 @@ def main(argv=None) -> int:
                   str(cases[0]['record']), '--label', 'structural damping 0.005',
                   '--compare', f'inertial damping={cases[1]["record"]}', '--output', figure])
     common.publish(args, NAME, TITLE, body,
-                   f'python -m bench.bench_vibration --rate {args.rate:g}'
+                   f'python -m bench.bench_vibration --rate {args.rate:g} --impulse '
+                   f'{args.impulse} --duration {args.duration:g}'
                    + (' --lockstep' if args.lockstep else ''))
     return 0 if all(r['code'] == 0 for r in results) else 1
 
