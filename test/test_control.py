@@ -185,3 +185,97 @@ def test_linear_sampling_and_hold():
     pos, vel, acc = sample_trajectory(times[:1], positions[:1] + 2.0, np.array([[0.5]]),
                                       None, 7.0)
     assert_allclose([pos[0], vel[0], acc[0]], [2.0, 0.5, 0.0])
+
+
+# -- the controller's whole update (ComputedTorque.step, used by dynamics_node) ---------------
+
+def _setpoint(q_d):
+    zero = np.zeros(len(q_d))
+    return lambda t: (np.asarray(q_d, dtype=float), zero, zero)
+
+
+def test_step_without_prediction_is_the_law(model):
+    """step() at prediction 0 gives efforts(); the terms are the model's at the state."""
+    rng = np.random.default_rng(21)
+    law = ComputedTorque(model, kp=[40.0], kd=[9.0])
+    r = law.actuated_index
+    for _ in range(3):
+        q, qd = _state(model, rng)
+        q_d = rng.uniform(-1.0, 1.0, r.size)
+        step = law.step(q, qd, 0.0, _setpoint(q_d))
+        assert step.problem == '', step.reason
+        expected = law.efforts(q, qd, q_d, np.zeros(r.size), np.zeros(r.size)).tau
+        assert_allclose(step.tau, expected, rtol=1e-10, atol=1e-10)
+        assert_allclose(step.command, expected, rtol=1e-10, atol=1e-10)
+        assert_allclose(step.terms[0], model.mass_matrix(q), rtol=1e-12, atol=1e-12)
+        assert_allclose(step.terms[2], model.gravity_vector(q), rtol=1e-12, atol=1e-12)
+
+
+def test_step_prediction_uses_the_state_ahead_under_the_last_command(model):
+    """With prediction_time h the law runs at q + h qd + h^2/2 qdd, qd + h qdd (qdd under
+    the last command, from the model's forward dynamics) and the reference at t + h."""
+    rng = np.random.default_rng(22)
+    horizon = 0.004
+    law = ComputedTorque(model, kp=[40.0], kd=[9.0], prediction_time=horizon)
+    r = law.actuated_index
+    q, qd = _state(model, rng)
+    seen = []
+
+    def reference(t):
+        seen.append(t)
+        return np.full(r.size, 0.3), np.zeros(r.size), np.zeros(r.size)
+
+    first = law.step(q, qd, 2.0, reference)
+    assert seen == [2.0 + horizon]
+    applied = first.command.copy()
+    q2, qd2 = _state(model, rng)
+    second = law.step(q2, qd2, 3.0, reference)
+    qdd = model.forward_dynamics(q2, qd2, applied)
+    qp = q2 + horizon * qd2 + 0.5 * horizon ** 2 * qdd
+    qdp = qd2 + horizon * qdd
+    expected = law.efforts(qp, qdp, np.full(r.size, 0.3), np.zeros(r.size),
+                           np.zeros(r.size)).tau
+    assert_allclose(second.tau, expected, rtol=1e-8, atol=1e-8)
+    # the terms published are those of the measured state, not the predicted one
+    assert_allclose(second.terms[0], model.mass_matrix(q2), rtol=1e-12, atol=1e-12)
+
+
+def test_step_clamps_to_max_effort_and_refuses_beyond_the_limit():
+    """max_effort clamps (saturated), efforts beyond effort_limit are refused with a reason."""
+    model = ros_helpers.numeric('case51')
+    rng = np.random.default_rng(23)
+    q, qd = _state(model, rng)
+    law = ComputedTorque(model, kp=[100.0], kd=[20.0], max_effort=0.5)
+    far = np.full(len(model.actuated), 50.0)
+    step = law.step(q, qd, 0.0, _setpoint(far))
+    assert step.saturated and np.all(np.abs(step.command) <= 0.5)
+    free = law.efforts(q, qd, far, np.zeros(far.size), np.zeros(far.size)).tau
+    assert_allclose(step.command, np.clip(free, -0.5, 0.5))
+    assert_allclose(law.applied, step.command)
+    limited = ComputedTorque(model, kp=[100.0], kd=[20.0], effort_limit=1e3)
+    refused = limited.step(q, qd, 0.0, _setpoint(np.full(far.size, 1e5)))
+    assert refused.problem == 'beyond_limit' and refused.command is None
+    assert 'beyond' in refused.reason
+    assert refused.terms is not None          # the terms are still those of the state
+    assert_allclose(limited.applied, 0.0)     # nothing was sent
+
+
+def test_step_refuses_non_finite_terms_and_a_singular_inertia():
+    """Terms beyond term_limit give non_finite; a bound max_condition gives singular."""
+    model = ros_helpers.numeric('case51')
+    q = np.zeros(model.size)
+    qd = np.full(model.size, 1e5)
+    law = ComputedTorque(model, kp=[1.0], kd=[1.0], term_limit=1e3)
+    step = law.step(q, qd, 0.0, _setpoint(np.zeros(len(model.actuated))))
+    assert step.problem == 'non_finite' and step.terms is None and step.command is None
+    strict = ComputedTorque(model, kp=[1.0], kd=[1.0], max_condition=1.0 + 1e-9)
+    step = strict.step(q, np.zeros(model.size), 0.0, _setpoint(np.zeros(len(model.actuated))))
+    assert step.problem == 'singular' and 'near-singular' in step.reason
+
+
+def test_gains_beyond_the_limit_are_refused():
+    """kp/kd above GAIN_LIMIT are refused (absurd gains give absurd efforts)."""
+    from serialdyn_ros.core.control import GAIN_LIMIT
+    with pytest.raises(ValueError, match='at most'):
+        broadcast_gains([GAIN_LIMIT * 10], 2, 'kp')
+    assert_allclose(broadcast_gains([GAIN_LIMIT], 2, 'kp'), [GAIN_LIMIT] * 2)

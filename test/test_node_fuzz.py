@@ -63,6 +63,8 @@ DEPTH = 10_000
 GOOD_STAMP = 1_000_000      # good stamps count up from here; out-of-order ones lie below
 FINAL = Time(sec=3_000_000, nanosec=5)
 STATE_LIMIT = 1e6           # the node's documented bound on |position| and |velocity|
+EFFORT_LIMIT = 1e6          # its documented bound on |effort|: beyond, the update is refused
+TERM_LIMIT = 1e12           # and on |M|, |C|, |h|: beyond, nothing is published
 BAD_KINDS = ('nan position', 'inf velocity', '-inf position', 'short positions',
              'long velocities', 'bad efforts', 'duplicate names', 'empty message',
              'names without positions', 'huge positions', 'huge velocities')
@@ -185,6 +187,7 @@ class Replay:
         self.r = actuated_indices(coordinates, actuated)
         self.solver = InverseDynamicsSolver(n, self.r, model.input_matrix())
         self.hold: Optional[np.ndarray] = None
+        self.commanding = False
 
     def accept(self, msg: JointState) -> Optional[int]:
         """Merge ``msg``; return None if the node skips it, else how many names it knows."""
@@ -214,8 +217,8 @@ class Replay:
             self.hold = self.q[self.r].copy()
         with np.errstate(all='ignore'):
             terms = self.model.evaluate(self.q, self.qd)
-            if not math.isfinite(terms.buffer.sum()):
-                return None
+            if not np.abs(terms.buffer).max() <= TERM_LIMIT:
+                return self._refused(None)
             a_r = reference_acceleration(self.q[self.r], self.qd[self.r], self.hold,
                                          np.zeros(self.r.size), np.zeros(self.r.size),
                                          np.full(self.r.size, KP), np.full(self.r.size, KD))
@@ -223,10 +226,24 @@ class Replay:
                 tau = self.solver.solve(terms.M, terms.tau, a_r).tau.copy()
             except SingularityError:
                 tau = None
-            if tau is not None and not math.isfinite(tau.sum()):
+            if tau is not None and not np.abs(tau).max() <= EFFORT_LIMIT:
                 tau = None
-        return {'inertia': terms.M.copy(), 'coriolis': terms.C.copy(),
-                'gravity': terms.G.copy(), 'commands': tau, 'torque': tau}
+        outputs = {'inertia': terms.M.copy(), 'coriolis': terms.C.copy(),
+                   'gravity': terms.G.copy(), 'commands': tau, 'torque': tau}
+        if tau is None:
+            return self._refused(outputs)
+        self.commanding = True
+        return outputs
+
+    def _refused(self, outputs: Optional[Dict[str, Any]]) -> Optional[Dict[str, Any]]:
+        """A refused update: one zero command (stamped as the state) if it was commanding."""
+        if self.commanding:
+            self.commanding = False
+            zero = np.zeros(self.r.size)
+            if outputs is None:
+                outputs = {'inertia': None, 'coriolis': None, 'gravity': None}
+            outputs.update({'commands': zero, 'torque': zero})
+        return outputs
 
 
 # -- fixtures -------------------------------------------------------------------------------

@@ -426,8 +426,11 @@ def test_invalid_values_are_rejected_with_a_reason(io, model):
     ros = io['ros']
     cases = [('values.m3', -1.0, ParameterType.PARAMETER_DOUBLE, 'mass'),
              ('values.m6', math.nan, ParameterType.PARAMETER_DOUBLE, 'finite'),
-             ('values.I5x', 5.0, ParameterType.PARAMETER_DOUBLE, 'inertia'),
-             ('values.m3', 'heavy', ParameterType.PARAMETER_STRING, 'number'),
+             # a negative principal moment (a triangle-inequality break is only a warning
+             # since planar inertias are accepted)
+             ('values.I5x', -0.5, ParameterType.PARAMETER_DOUBLE, 'inertia'),
+             # refused by the typed descriptor (dynamic_typing off), naming the type
+             ('values.m3', 'heavy', ParameterType.PARAMETER_STRING, "expected 'Type.DOUBLE'"),
              ('kp', [1.0, 2.0], ParameterType.PARAMETER_DOUBLE_ARRAY, 'kp')]
     for name, value, kind, word in cases:
         result = _set(ros, name, value, kind)

@@ -57,9 +57,12 @@ Symbol              Shape       Meaning
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Sequence, Tuple
+import math
+from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
+
+from serialdyn_ros.core.simulate import taylor_prediction
 
 #: Default bound on the condition number of ``M`` (and of the square inverse-dynamics
 #: system) above which the law refuses to compute efforts.
@@ -180,18 +183,90 @@ class InverseDynamicsSolver:
         return InverseDynamics(tau=x[f.size:], qdd=qdd, condition=cond)
 
 
+#: Largest |effort| (N or N m) ever sent: beyond it the update is refused (no actuator of
+#: a manipulator gets there; such values come from absurd parameters or references).
+EFFORT_LIMIT = 1e6
+#: Largest |entry| of a published term (M, C, G, K q, blocks): beyond it the update is
+#: refused as a numeric overflow rather than published.
+TERM_LIMIT = 1e12
+#: Largest gain (kp in 1/s^2, kd in 1/s): kp = 1e6 is a natural frequency of 1000 rad/s.
+GAIN_LIMIT = 1e6
+
+
+@dataclass
+class ControlStep:
+    """Hold one update of the law: the efforts (or why there are none) and the terms."""
+
+    #: efforts before clamping (None when refused)
+    tau: Optional[np.ndarray]
+    #: efforts sent (clamped to +-max_effort; None when refused)
+    command: Optional[np.ndarray]
+    #: an actuator limit clamped at least one effort
+    saturated: bool
+    #: '' or the counter of the refusal: non_finite, singular or beyond_limit
+    problem: str
+    #: the refusal, in words
+    reason: str
+    #: M, C, G, K q at the measured state (None when not finite)
+    terms: Optional[Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+
+
 class ComputedTorque:
-    """Compute joint efforts with the computed-torque law on a :class:`NumericModel`."""
+    r"""
+    Compute joint efforts with the computed-torque law on a :class:`NumericModel`.
+
+    :meth:`step` is the controller's whole update (used by ``dynamics_node``): the terms at
+    the measured state, the optional prediction ``prediction_time`` ahead (second order,
+    under the last efforts sent, see :func:`serialdyn_ros.core.simulate.taylor_prediction`),
+    the reference at ``t + prediction_time``, the underactuated inverse dynamics, the
+    clamp to ``max_effort`` and the refusal of non-finite, near-singular or beyond-limit
+    results.  :meth:`efforts` is the law alone at one state.
+    """
 
     def __init__(self, model, kp: Sequence[float], kd: Sequence[float],
-                 max_condition: float = DEFAULT_MAX_CONDITION) -> None:
-        """Use ``model``'s coordinates and ``B``; gains are per actuated joint (or one)."""
+                 max_condition: float = DEFAULT_MAX_CONDITION, max_effort: float = 0.0,
+                 prediction_time: float = 0.0, effort_limit: float = math.inf,
+                 term_limit: float = math.inf) -> None:
+        """
+        Use ``model``'s coordinates and ``B``; gains are per actuated joint (or one).
+
+        :meth:`step` refuses terms beyond ``term_limit`` and efforts beyond
+        ``effort_limit`` (:data:`TERM_LIMIT`, :data:`EFFORT_LIMIT` for a controller that
+        feeds motors; non-finite values are always refused).
+        """
         self.model = model
+        self.effort_limit = float(effort_limit)
+        self.term_limit = float(term_limit)
         self.actuated_index = actuated_indices(model.coordinates, model.actuated)
-        self.kp = broadcast_gains(kp, len(model.actuated), 'kp')
-        self.kd = broadcast_gains(kd, len(model.actuated), 'kd')
+        r = self.actuated_index
+        self._r = slice(None) if np.array_equal(r, np.arange(model.size)) else r
+        self.set_gains(kp, kd)
+        self.max_effort = float(max_effort)
+        self.prediction_time = float(prediction_time)
         self.solver = InverseDynamicsSolver(model.size, self.actuated_index,
                                             model.input_matrix(), max_condition)
+        self.K = model.stiffness_matrix()
+        self.B = model.input_matrix()
+        #: last efforts sent (the input of the prediction); zeroed by :meth:`stop`
+        self.applied = np.zeros(r.size)
+        self._buffers = (model.create_data(), model.create_data())
+
+    def set_gains(self, kp: Sequence[float], kd: Sequence[float]) -> None:
+        """Set the gains (one per actuated joint, or one for all)."""
+        count = self.actuated_index.size
+        self.kp = broadcast_gains(kp, count, 'kp')
+        self.kd = broadcast_gains(kd, count, 'kd')
+
+    @property
+    def max_condition(self) -> float:
+        """Return the bound on the condition number of ``M``."""
+        return self.solver.max_condition
+
+    @max_condition.setter
+    def max_condition(self, value: float) -> None:
+        if not value > 1.0:
+            raise ValueError(f'max_condition must be > 1, got {value}')
+        self.solver.max_condition = float(value)
 
     def use_model(self, model) -> None:
         """Switch to ``model`` (e.g. from ``with_values``: same coordinates, new ``B``)."""
@@ -199,8 +274,27 @@ class ComputedTorque:
                 tuple(model.actuated) != tuple(self.model.actuated):
             raise ValueError('the new model has other coordinates or actuated joints')
         self.model = model
-        self.solver = InverseDynamicsSolver(model.size, self.actuated_index,
-                                            model.input_matrix(), self.solver.max_condition)
+        self.K = model.stiffness_matrix()
+        self.B = model.input_matrix()
+        self.solver = InverseDynamicsSolver(model.size, self.actuated_index, self.B,
+                                            self.solver.max_condition)
+        self._buffers = (model.create_data(), model.create_data())
+
+    def stop(self) -> None:
+        """Forget the last efforts (a zero command was sent)."""
+        self.applied[:] = 0.0
+
+    def terms(self, q: np.ndarray, qd: np.ndarray, slot: int = 0) -> Tuple[np.ndarray, ...]:
+        """
+        Return ``(M, C, G, K q, h, finite)`` at one state, ``h = C qd + D qd + K q + G``.
+
+        The arrays live in buffer ``slot`` (0: measured state, 1: predicted state) and are
+        overwritten by the next call with that slot.
+        """
+        out = self._buffers[slot]
+        self.model.evaluate(q, qd, out=out)
+        return (out.M, out.C, out.G, out.stiffness_forces, out.tau,
+                bool(np.abs(out.buffer).max() <= self.term_limit))
 
     def efforts(self, q: np.ndarray, qd: np.ndarray, q_desired: np.ndarray,
                 qd_desired: np.ndarray, qdd_desired: np.ndarray) -> InverseDynamics:
@@ -219,6 +313,57 @@ class ComputedTorque:
                                      np.asarray(qdd_desired, dtype=float), self.kp, self.kd)
         return self.solver.solve(M, h, a_r)
 
+    def step(self, q: np.ndarray, qd: np.ndarray, t: float,
+             reference: Callable[[float], Tuple[np.ndarray, np.ndarray, np.ndarray]]
+             ) -> ControlStep:
+        """
+        Return one update at the measured state ``(q, qd)`` and time ``t`` (seconds).
+
+        ``reference(t)`` gives the desired ``(q_d, qd_d, qdd_d)`` of the actuated joints.
+        The command is remembered as the input of the next prediction.
+        """
+        M, C, G, Kq, h, finite = self.terms(q, qd)
+        if not finite:
+            return ControlStep(None, None, False, 'non_finite',
+                               f'the terms are not finite (or beyond +-{self.term_limit:g}) '
+                               'at the measured state', None)
+        measured = (M, C, G, Kq)
+        horizon = self.prediction_time
+        if horizon > 0.0:
+            try:
+                qdd = np.linalg.solve(M, self.B @ self.applied - h)
+            except np.linalg.LinAlgError:
+                return ControlStep(None, None, False, 'singular',
+                                   'M is singular at the measured state', measured)
+            qp, qdp = taylor_prediction(q, qd, qdd, horizon)
+            Mp, _, _, _, hp, finite = self.terms(qp, qdp, slot=1)
+            if not finite:
+                return ControlStep(None, None, False, 'non_finite',
+                                   'the terms are not finite at the predicted state', measured)
+        else:
+            qp, qdp, Mp, hp = q, qd, M, h
+        q_d, qd_d, qdd_d = reference(t + horizon)
+        r = self._r
+        a_r = reference_acceleration(qp[r], qdp[r], q_d, qd_d, qdd_d, self.kp, self.kd)
+        try:
+            tau = self.solver.solve(Mp, hp, a_r).tau
+        except SingularityError as error:
+            return ControlStep(None, None, False, 'singular', str(error), measured)
+        peak = np.abs(tau).max() if tau.size else 0.0
+        if not peak <= self.effort_limit:
+            if not math.isfinite(peak):
+                return ControlStep(None, None, False, 'non_finite',
+                                   'the efforts are not finite', measured)
+            return ControlStep(None, None, False, 'beyond_limit',
+                               f'the efforts ({peak:.3g}) are beyond +-{self.effort_limit:g}',
+                               measured)
+        command, saturated = tau, False
+        if self.max_effort > 0.0:
+            command = np.clip(tau, -self.max_effort, self.max_effort)
+            saturated = bool(np.any(command != tau))
+        self.applied = command
+        return ControlStep(tau, command, saturated, '', '', measured)
+
 
 def broadcast_gains(values: Sequence[float], count: int, name: str) -> np.ndarray:
     """Return ``values`` as ``count`` finite non-negative gains (one value applies to all)."""
@@ -230,6 +375,8 @@ def broadcast_gains(values: Sequence[float], count: int, name: str) -> np.ndarra
                          f'got {arr.size}')
     if not np.all(np.isfinite(arr)) or np.any(arr < 0.0):
         raise ValueError(f'{name} must be finite and non-negative, got {arr.tolist()}')
+    if np.any(arr > GAIN_LIMIT):
+        raise ValueError(f'{name} must be at most {GAIN_LIMIT:g}, got {arr.tolist()}')
     return arr
 
 

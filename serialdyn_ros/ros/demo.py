@@ -80,7 +80,8 @@ from serialdyn_ros.ros.demo_vibration import (
     ImpulseSender, parse_impulse)
 from serialdyn_ros.ros.record import (
     DefinitionError, RecordingUnavailable, require_mcap, TopicRecorder)
-from serialdyn_ros.ros.reference import ReferenceTracker, TrajectoryError
+from serialdyn_ros.ros.reference import (
+    add_trajectory_message, ReferenceTracker, TrajectoryError)
 
 #: Gains and simulation settings per embedded configuration (natural frequency sqrt(kp),
 #: critically damped kd = 2 sqrt(kp)).
@@ -260,13 +261,9 @@ class Monitor(Node):
 
     def reference_callback(self, msg: JointTrajectory) -> None:
         """Keep the reference exactly as the dynamics node receives it."""
-        points = msg.points
         try:
-            self.tracker.add(
-                msg.joint_names, time_to_seconds(msg.header.stamp),
-                [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in points],
-                [p.positions for p in points], [p.velocities for p in points],
-                [p.accelerations for p in points])
+            add_trajectory_message(self.tracker, msg,
+                                   lambda: self.get_clock().now().nanoseconds * 1e-9)
             self.reference_seen = True
         except TrajectoryError as error:
             self.get_logger().warning(f'unusable reference: {error}')

@@ -19,11 +19,12 @@ Name                Shape       Meaning
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
 from serialdyn_ros.core.control import sample_trajectory
+from serialdyn_ros.core.joint_state import STATE_LIMIT
 
 
 class TrajectoryError(ValueError):
@@ -119,6 +120,35 @@ class ReferenceTracker:
         return pos, vel, acc
 
 
+def add_trajectory_message(tracker: ReferenceTracker, msg: Any, now: Callable[[], float],
+                           max_points: Optional[int] = None) -> None:
+    """
+    Add a ``trajectory_msgs/JointTrajectory`` to ``tracker`` (the one message adapter).
+
+    The trajectory starts at ``header.stamp``, or at ``now()`` (seconds, the node clock)
+    when the stamp is zero.  A message with more than ``max_points`` points is refused
+    before anything is converted.  Raise :class:`TrajectoryError` with the reason.
+    """
+    points = msg.points
+    if max_points is not None and len(points) > max_points:
+        raise TrajectoryError(f'the trajectory has {len(points)} points, more than '
+                              f'max_trajectory_points ({max_points})')
+    stamp = msg.header.stamp
+    start = stamp.sec + stamp.nanosec * 1e-9
+    if start == 0.0:
+        start = now()
+    try:
+        tracker.add(
+            msg.joint_names, start,
+            [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in points],
+            [p.positions for p in points], [p.velocities for p in points],
+            [p.accelerations for p in points])
+    except (ValueError, TypeError) as error:
+        if isinstance(error, TrajectoryError):
+            raise
+        raise TrajectoryError(str(error)) from None
+
+
 def _rows(rows: Sequence[Sequence[float]], count: int, width: int, what: str,
           required: bool) -> Optional[np.ndarray]:
     lengths = {len(r) for r in rows}
@@ -130,6 +160,8 @@ def _rows(rows: Sequence[Sequence[float]], count: int, width: int, what: str,
     arr = np.array([np.asarray(r, dtype=float) for r in rows]).reshape(count, width)
     if not np.all(np.isfinite(arr)):
         raise TrajectoryError(f'{what} must be finite')
+    if not np.abs(arr).max() <= STATE_LIMIT:
+        raise TrajectoryError(f'{what} beyond +-{STATE_LIMIT:g} (the joint_states limit)')
     return arr
 
 
