@@ -127,6 +127,9 @@ class SharedLibrary:
         self._finalizer = weakref.finalize(
             self, _unload, (self.per_state._handle, self.batch._handle),
             path if owned else None)
+        # Not at interpreter exit: a thread may still be inside a kernel; the private
+        # directory is removed then anyway.
+        self._finalizer.atexit = False
 
 
 _compiled: 'weakref.WeakValueDictionary[str, SharedLibrary]' = weakref.WeakValueDictionary()
