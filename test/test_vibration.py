@@ -185,3 +185,35 @@ def test_damping_wiring_helpers(model):
     assert not np.any(q_d[[0, 1]]) and not np.any(qdd_d[[0, 1]])
     assert_allclose(qdd_d[micro_in_actuated], correction.shift[2])
     assert np.any(qdd_d[micro_in_actuated])
+
+
+def test_control_step_with_damping_and_latency(model):
+    """
+    The node's control step: the damping shifts only the small arm's reference (nothing
+    without modal motion), and latency compensation predicts over prediction_time + age.
+    """
+    from serialdyn_ros.core.control import ComputedTorque
+    q = static_modes(model, POSE)
+    qd = np.zeros(model.size)
+    r, free, _ = _indices(model)
+
+    def hold(t):
+        return q[r].copy(), np.zeros(r.size), np.zeros(r.size)
+
+    plain = ComputedTorque(model, [KP], [KD], prediction_time=5e-4)
+    damped = ComputedTorque(model, [KP], [KD], prediction_time=5e-4)
+    damped.set_vibration([2.0], 0.5, 50.0, 0.5)
+    assert_allclose(damped.step(q, qd, 0.0, hold).command, plain.step(q, qd, 0.0, hold).command,
+                    rtol=1e-12, atol=1e-9)
+    qd[free] = [0.05, -0.02]
+    a, b = plain.step(q, qd, 1e-3, hold), damped.step(q, qd, 1e-3, hold)
+    assert np.max(np.abs(a.command - b.command)) > 1e-3
+    late = ComputedTorque(model, [KP], [KD], prediction_time=5e-4)
+    late.latency_compensation = True
+    ahead = ComputedTorque(model, [KP], [KD], prediction_time=5e-4 + 4e-3)
+    assert_allclose(late.step(q, qd, 1e-3, hold, age=4e-3).command,
+                    ahead.step(q, qd, 1e-3, hold).command, rtol=1e-10, atol=1e-8)
+    ignored = ComputedTorque(model, [KP], [KD], prediction_time=5e-4)
+    fresh = ComputedTorque(model, [KP], [KD], prediction_time=5e-4)
+    assert_allclose(ignored.step(q, qd, 1e-3, hold, age=4e-3).command,
+                    fresh.step(q, qd, 1e-3, hold).command, rtol=1e-12, atol=1e-9)

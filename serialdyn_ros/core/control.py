@@ -62,7 +62,9 @@ from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
-from serialdyn_ros.core.simulate import taylor_prediction
+from serialdyn_ros.core.simulate import predict_ahead, taylor_prediction
+from serialdyn_ros.core.vibration import (
+    damping_for, damping_indices, InertialDamping, shifted_reference)
 
 #: Default bound on the condition number of ``M`` (and of the square inverse-dynamics
 #: system) above which the law refuses to compute efforts.
@@ -189,6 +191,11 @@ EFFORT_LIMIT = 1e6
 #: Largest |entry| of a published term (M, C, G, K q, blocks): beyond it the update is
 #: refused as a numeric overflow rather than published.
 TERM_LIMIT = 1e12
+#: Longest prediction (s): prediction_time plus a compensated latency (an older state
+#: is predicted only this far: a controller that lags further needs fresher states).
+MAX_HORIZON = 0.02
+#: Longest step of a prediction (s).
+PREDICTION_STEP = 0.005
 #: Largest gain (kp in 1/s^2, kd in 1/s): kp = 1e6 is a natural frequency of 1000 rad/s.
 GAIN_LIMIT = 1e6
 
@@ -221,6 +228,14 @@ class ComputedTorque:
     the reference at ``t + prediction_time``, the underactuated inverse dynamics, the
     clamp to ``max_effort`` and the refusal of non-finite, near-singular or beyond-limit
     results.  :meth:`efforts` is the law alone at one state.
+
+    With ``latency_compensation`` the prediction also covers the state's ``age`` (given
+    by the caller: its clock minus the state's stamp), in steps of at most 5 ms
+    (:func:`serialdyn_ros.core.simulate.predict_ahead`), at most :data:`MAX_HORIZON` in
+    all.  With :meth:`set_vibration` the small arm's reference gets the inertial damping
+    shift of :mod:`serialdyn_ros.core.vibration`, computed at the predicted state.  Before
+    the first command the prediction uses the efforts of the law at the measured state
+    (not zero efforts, which would predict a falling arm and kick it at start-up).
     """
 
     def __init__(self, model, kp: Sequence[float], kd: Sequence[float],
@@ -249,7 +264,25 @@ class ComputedTorque:
         self.B = model.input_matrix()
         #: last efforts sent (the input of the prediction); zeroed by :meth:`stop`
         self.applied = np.zeros(r.size)
+        self._commanded = False
+        self.latency_compensation = False
+        self.vibration: Optional[InertialDamping] = None
+        self._vibration_settings: Optional[tuple] = None
+        self._micro_in_actuated = damping_indices(model)[2]
+        self._last_time: Optional[float] = None
         self._buffers = (model.create_data(), model.create_data())
+
+    def set_vibration(self, gains: Sequence[float], recenter_rate: float = 0.5,
+                      max_acceleration: float = math.inf, max_offset: float = math.inf
+                      ) -> None:
+        """Turn the inertial damping on with these settings ([] or zeros: off)."""
+        settings = (tuple(float(g) for g in gains), float(recenter_rate),
+                    float(max_acceleration), float(max_offset))
+        if settings == self._vibration_settings:
+            return
+        self.vibration = damping_for(self.model, settings[0], settings[1], settings[2],
+                                     settings[3])
+        self._vibration_settings = settings
 
     def set_gains(self, kp: Sequence[float], kd: Sequence[float]) -> None:
         """Set the gains (one per actuated joint, or one for all)."""
@@ -279,10 +312,17 @@ class ComputedTorque:
         self.solver = InverseDynamicsSolver(model.size, self.actuated_index, self.B,
                                             self.solver.max_condition)
         self._buffers = (model.create_data(), model.create_data())
+        if self._vibration_settings is not None:
+            settings, self._vibration_settings = self._vibration_settings, None
+            self.set_vibration(*settings)
 
     def stop(self) -> None:
-        """Forget the last efforts (a zero command was sent)."""
+        """Forget the last efforts (a zero command was sent) and the damping shift."""
         self.applied[:] = 0.0
+        self._commanded = False
+        self._last_time = None
+        if self.vibration is not None:
+            self.vibration.reset()
 
     def terms(self, q: np.ndarray, qd: np.ndarray, slot: int = 0) -> Tuple[np.ndarray, ...]:
         """
@@ -314,8 +354,8 @@ class ComputedTorque:
         return self.solver.solve(M, h, a_r)
 
     def step(self, q: np.ndarray, qd: np.ndarray, t: float,
-             reference: Callable[[float], Tuple[np.ndarray, np.ndarray, np.ndarray]]
-             ) -> ControlStep:
+             reference: Callable[[float], Tuple[np.ndarray, np.ndarray, np.ndarray]],
+             age: float = 0.0) -> ControlStep:
         """
         Return one update at the measured state ``(q, qd)`` and time ``t`` (seconds).
 
@@ -329,20 +369,49 @@ class ComputedTorque:
                                'at the measured state', None)
         measured = (M, C, G, Kq)
         horizon = self.prediction_time
+        if self.latency_compensation and age > 0.0:
+            horizon = min(horizon + age, MAX_HORIZON)
+        q_d, qd_d, qdd_d = reference(t + horizon)
         if horizon > 0.0:
+            if not self._commanded:
+                try:
+                    self.applied = self.solver.solve(
+                        M, h, reference_acceleration(q[self._r], qd[self._r], q_d, qd_d,
+                                                     qdd_d, self.kp, self.kd)).tau
+                except SingularityError as error:
+                    return ControlStep(None, None, False, 'singular', str(error), measured)
             try:
                 qdd = np.linalg.solve(M, self.B @ self.applied - h)
             except np.linalg.LinAlgError:
                 return ControlStep(None, None, False, 'singular',
                                    'M is singular at the measured state', measured)
-            qp, qdp = taylor_prediction(q, qd, qdd, horizon)
+            if horizon <= PREDICTION_STEP:
+                qp, qdp = taylor_prediction(q, qd, qdd, horizon)
+            else:
+                first = [qdd]
+
+                def acceleration(x, v):
+                    if first:
+                        return first.pop()
+                    return np.linalg.solve(self.model.mass_matrix(x),
+                                           self.B @ self.applied
+                                           - self.model.generalized_forces(x, v))
+                qp, qdp = predict_ahead(q, qd, acceleration, horizon, PREDICTION_STEP)
             Mp, _, _, _, hp, finite = self.terms(qp, qdp, slot=1)
             if not finite:
                 return ControlStep(None, None, False, 'non_finite',
                                    'the terms are not finite at the predicted state', measured)
         else:
             qp, qdp, Mp, hp = q, qd, M, h
-        q_d, qd_d, qdd_d = reference(t + horizon)
+        damping_saturated = False
+        if self.vibration is not None:
+            dt = 0.0 if self._last_time is None else min(max(t - self._last_time, 0.0),
+                                                         MAX_HORIZON)
+            correction = self.vibration.update(Mp, qdp, dt)
+            damping_saturated = correction.saturated
+            q_d, qd_d, qdd_d = shifted_reference((q_d, qd_d, qdd_d), self._micro_in_actuated,
+                                                 correction)
+        self._last_time = t
         r = self._r
         a_r = reference_acceleration(qp[r], qdp[r], q_d, qd_d, qdd_d, self.kp, self.kd)
         try:
@@ -362,7 +431,8 @@ class ComputedTorque:
             command = np.clip(tau, -self.max_effort, self.max_effort)
             saturated = bool(np.any(command != tau))
         self.applied = command
-        return ControlStep(tau, command, saturated, '', '', measured)
+        self._commanded = True
+        return ControlStep(tau, command, saturated or damping_saturated, '', '', measured)
 
 
 def broadcast_gains(values: Sequence[float], count: int, name: str) -> np.ndarray:

@@ -19,6 +19,7 @@ Topic                              Shape       Content
 ``~/coriolis``                     N x N       :math:`C(q, \dot q)`
 ``~/gravity``                      N           :math:`G(q)`
 ``~/stiffness_forces``             N           :math:`K q`
+``~/damping_forces``               N           :math:`D \dot q` (structural damping, friction)
 ``~/coupling/inertia_load``        nL x nL     :math:`M_{L/S}`
 ``~/coupling/inertia_coupling``    nL x nS     :math:`M_{cp}`
 ``~/commands``                     n_cmd       efforts in ``command_joints`` order (clamped)
@@ -238,7 +239,7 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         self._pub_torque = pub(JointState, '~/computed_torque', reliable)
         self._term_publishers = tuple(pub(Float64MultiArray, topic, reliable) for topic in (
             '~/inertia', '~/coriolis', '~/gravity', '~/stiffness_forces',
-            '~/coupling/inertia_load', '~/coupling/inertia_coupling'))
+            '~/coupling/inertia_load', '~/coupling/inertia_coupling', '~/damping_forces'))
         self._wanted_terms = [False] * len(self._term_publishers)
         self._pub_coordinates = pub(String, '~/coordinates', latched)
         self._pub_diagnostics = pub(DiagnosticArray, '/diagnostics', 10)
@@ -330,8 +331,9 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         """Compute every output from the merged state and publish them (efforts first)."""
         stamp = msg.header.stamp
         t = stamp.sec + stamp.nanosec * 1e-9
-        step = rt.law.step(rt.state.q, rt.state.qd, t if t != 0.0 else self._now(),
-                           rt.reference.sample)
+        now = self._now()
+        step = rt.law.step(rt.state.q, rt.state.qd, t if t != 0.0 else now,
+                           rt.reference.sample, age=(now - t) if t != 0.0 else 0.0)
         status = self._status
         if step.problem:
             self._refuse(rt, step.problem, step.reason, stamp)
@@ -346,7 +348,7 @@ class DynamicsNode(NodeParameters, ModelService, Node):
             status.commanding = True
             status.refusal = ''
         if self._settings.publish_terms:
-            self._publish_term_outputs(rt, rt.state.q, step.terms)
+            self._publish_term_outputs(rt, rt.state.q, step.terms, rt.state.qd)
         self._diagnostics.updates += 1
         status.count('updates')
         status.stats.add(time.perf_counter() - start)
@@ -380,8 +382,8 @@ class DynamicsNode(NodeParameters, ModelService, Node):
                                                    stamp.sec, stamp.nanosec))
 
     def _publish_term_outputs(self, rt: Runtime, q: np.ndarray,
-                              terms: Tuple[np.ndarray, ...]) -> None:
-        """Publish M, C, G, K q and the blocks on the topics somebody subscribes to."""
+                              terms: Tuple[np.ndarray, ...], qd: np.ndarray) -> None:
+        """Publish M, C, G, K q, the blocks and D qd on the topics somebody subscribes to."""
         wanted = self._wanted_terms
         if not any(wanted):
             return
@@ -395,6 +397,7 @@ class DynamicsNode(NodeParameters, ModelService, Node):
                 return
         else:
             values += [None, None]
+        values.append(rt.model.damping_forces(qd) if wanted[6] else None)
         for pub, out, value, want in zip(self._term_publishers, rt.term_outputs, values,
                                          wanted):
             if want:

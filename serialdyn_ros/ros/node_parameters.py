@@ -136,6 +136,9 @@ class NodeParameters:
         try:
             rt.configure(s.kp_values, s.kd_values, s.max_condition, s.max_effort,
                          s.prediction_time)
+            rt.law.latency_compensation = s.latency_compensation
+            rt.law.set_vibration(s.vibration_gains, s.vibration_recenter,
+                                 s.vibration_max_acceleration, s.vibration_max_offset)
         except ValueError as error:
             return f'{error} (actuated joints: {", ".join(rt.actuated)})'
         rt.law.effort_limit, rt.law.term_limit = EFFORT_LIMIT, TERM_LIMIT

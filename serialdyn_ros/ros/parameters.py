@@ -96,6 +96,23 @@ def _prediction(value: Any) -> float:
     return value
 
 
+def _vibration_gains(value: Any) -> List[float]:
+    values = numbers(value, 'vibration_damping')
+    bad = [v for v in values if not 0.0 <= v <= GAIN_LIMIT]
+    if bad:
+        raise ValueError(f'vibration_damping must be in [0, {GAIN_LIMIT:g}], got {bad[0]:g}')
+    return values
+
+
+def _positive(name: str) -> Callable[[Any], float]:
+    def check(value: Any) -> float:
+        value = number(value, name)
+        if not value > 0.0:
+            raise ValueError(f'{name} must be > 0, got {value}')
+        return value
+    return check
+
+
 def _condition_bound(value: Any) -> float:
     value = number(value, 'max_condition')
     if not value > 1.0:
@@ -256,6 +273,26 @@ def node_parameters() -> Tuple[ParameterSpec, ...]:
               'that much later. Half the command period compensates the zero-order hold of '
               'a sampled loop; 0 = the measured state.', check=_prediction,
               setting='prediction_time'),
+        _spec('latency_compensation', Type.BOOL, False,
+              "Also predict over the state's age (node clock - joint_states stamp, when the "
+              'stamps are on the node clock: a free-running loop), so that the law acts on '
+              'the state at the time its command does (up to 0.02 s in all).',
+              check=_bool('latency_compensation'), setting='latency_compensation'),
+        _spec('vibration_damping', Type.DOUBLE_ARRAY, [],
+              "Inertial damping of the large arm's modes through the small arm "
+              '(serialdyn_ros.core.vibration): gains in 1/s, one per modal coordinate of the '
+              'large arm or one for all; [] or zeros = off. Changeable at run time.',
+              check=_vibration_gains, setting='vibration_gains'),
+        _spec('vibration_recenter_rate', Type.DOUBLE, 0.5,
+              "Rate (1/s) at which the small arm's damping shift returns to its reference.",
+              check=_non_negative('vibration_recenter_rate'), setting='vibration_recenter'),
+        _spec('vibration_max_offset', Type.DOUBLE, 0.5,
+              "Bound of the small arm's damping shift (rad or m).",
+              check=_positive('vibration_max_offset'), setting='vibration_max_offset'),
+        _spec('vibration_max_acceleration', Type.DOUBLE, 50.0,
+              "Bound of the small arm's damping acceleration (rad/s^2 or m/s^2).",
+              check=_positive('vibration_max_acceleration'),
+              setting='vibration_max_acceleration'),
         _spec('max_condition', Type.DOUBLE, DEFAULT_MAX_CONDITION,
               'Refuse to command when the condition number of M exceeds this.',
               check=_condition_bound, setting='max_condition'),
@@ -289,6 +326,11 @@ class Settings:
     max_effort: float = 0.0
     state_timeout: float = 0.5
     prediction_time: float = 0.0
+    latency_compensation: bool = False
+    vibration_gains: List[float] = field(default_factory=list)
+    vibration_recenter: float = 0.5
+    vibration_max_offset: float = 0.5
+    vibration_max_acceleration: float = 50.0
     max_condition: float = DEFAULT_MAX_CONDITION
     publish_terms: bool = True
     export_level: str = 'none'

@@ -85,10 +85,12 @@ class Runtime:
         self.out_coriolis = ArrayMessage((n, n))
         self.out_gravity = ArrayMessage((n,))
         self.out_stiffness = ArrayMessage((n,))
+        self.out_damping = ArrayMessage((n,))
         self.out_load = ArrayMessage((n_large, n_large))
         self.out_coupling = ArrayMessage((n_large, n_small))
         self.term_outputs = (self.out_inertia, self.out_coriolis, self.out_gravity,
-                             self.out_stiffness, self.out_load, self.out_coupling)
+                             self.out_stiffness, self.out_load, self.out_coupling,
+                             self.out_damping)
         self.out_commands = ArrayMessage((len(self.command_joints),), label='joints')
         torque = JointState()
         torque.name = list(self.actuated)
