@@ -231,3 +231,21 @@ def test_an_arm_alone_needs_its_tip_load():
         TIP_BODY.replace('SHAPE', '{clamped_mass: {}}'))).large_arm
     with pytest.raises(ValueError, match='need the tip load'):
         derive_arm(arm)
+
+
+def test_damping_of_stiffened_clamped_mass_links():
+    """Check damping_ratio on clamped_mass links (with geometric stiffening) builds D."""
+    from serialdyn_ros.core.pipeline import build_model
+    doc = systems.clamped_mass()
+    for joint in doc['large_arm']['joints']:
+        joint['link']['flexible'].update(damping_ratio=0.02, geometric_stiffening=True)
+    model = build_model(system_from_document(doc), backend='lambda').model
+    values = {k: float(v) for k, v in doc['parameters'].items()}
+    K, D = model.stiffness_matrix(), model.damping_matrix()
+    rows = {c: k for k, c in enumerate(model.coordinates)}
+    for link, rho, length in (('ralf_link1', 'rhoA1', 'l1'), ('ralf_link2', 'rhoA2', 'l2')):
+        for name in [c for c in model.coordinates if c.startswith(link + '_mode')]:
+            k = rows[name]
+            # omega_k^2 = K_kk / M_kk of the link's own clamped block, M_kk = rhoA l.
+            expected = 2 * 0.02 * math.sqrt(K[k, k] * values[rho] * values[length])
+            assert D[k, k] == pytest.approx(expected, rel=1e-12)

@@ -43,11 +43,13 @@ exact values, parameters as symbols) and :func:`damping_matrix` numerically.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Mapping, Sequence
 
 import numpy as np
 import symengine as se
 
+from .clamped_mass import tip_loads
 from .description import FlexibleLink, System
 from .expressions import evaluate
 from .modes import beam_constants
@@ -58,6 +60,7 @@ def damping_expressions(system: System, coordinates: Sequence[str]) -> se.DenseM
     index = {name: k for k, name in enumerate(coordinates)}
     n = len(coordinates)
     D = se.zeros(n, n)
+    loads = None
     for arm in (system.large_arm, system.small_arm):
         for joint in arm.joints:
             if not joint.is_fixed and joint.name in index:
@@ -72,7 +75,12 @@ def damping_expressions(system: System, coordinates: Sequence[str]) -> se.DenseM
                     else se.Integer(0)
                 if zeta == 0 or name not in index:
                     continue
-                consts = consts or beam_constants(link)
+                if consts is None:
+                    # The clamped blocks only: a clamped_mass link needs its tip load, and
+                    # the foreshortening integrals are not needed here.
+                    loads = tip_loads(system) if loads is None else loads
+                    consts = beam_constants(dataclasses.replace(link, geometric_stiffening=False),
+                                            loads.get(link.name))
                 mass = (link.mass_per_length * link.length
                         * consts.mass[k, k].subs(consts.values))
                 stiffness = (link.flexural_rigidity / link.length ** 3
