@@ -283,6 +283,34 @@ def test_errors_exit_with_2_and_one_line(capsys, tmp_path, argv, expected):
         assert text in err
 
 
+# -- fixed joints and armature ------------------------------------------------------------
+
+def test_fixed_joints_and_armature_through_derive_and_eval(capsys, tmp_path):
+    """
+    A system with fixed joints and armatures: derive's closed form = eval's numbers, and
+    eval's M, G = the independent reference model's (test/reference_model.py).
+    """
+    from reference_model import ReferenceModel
+    import systems
+    path = tmp_path / 'fixed_joints.yaml'
+    path.write_text(yaml.safe_dump(systems.fixed_joints()))
+    status, out, err = run(capsys, 'info', path, '--format', 'json')
+    assert status == 0, err
+    assert [c['name'] for c in json.loads(out)['coordinates']] == ['j1', 'j2', 'j3', 'j4']
+    status, out, err = run(capsys, 'derive', path, '--terms', 'G,B', '--format', 'json',
+                           '--simplify', 'none')
+    assert status == 0, err
+    doc = json.loads(out)
+    q, qd, _ = random_state(11, 4)
+    numeric = _numeric_terms(doc, (q, qd), dict(doc['parameter_values']))
+    reference = evaluate(capsys, path, q, qd)
+    assert_allclose(numeric['G'].ravel(), reference['G'], rtol=1e-9, atol=1e-9)
+    assert_allclose(numeric['B'], np.eye(4), atol=0)
+    independent = ReferenceModel(systems.build('fixed_joints'))
+    assert_allclose(reference['M'], independent.mass_matrix(q), rtol=1e-9, atol=1e-9)
+    assert_allclose(reference['G'], independent.gravity_vector(q), rtol=1e-9, atol=1e-8)
+
+
 # -- planar inertias and run-time values ------------------------------------------------------
 
 def _planar(tmp_path, strict=False):

@@ -844,3 +844,35 @@ def test_fixed_joints_merged_and_kept_match_pinocchio(placement):
         compare_with_pinocchio(numeric, pin, pin_model, seed=21)
     total = sum(mass for mass, _ in FIXED_LINKS.values())
     assert masses == {'merged': pytest.approx(total), 'fixed joints': pytest.approx(total)}
+
+
+def test_urdf_armature_map_matches_pinocchio():
+    """armature: {joint: value} of a URDF arm = Pinocchio's model.armature (by joint)."""
+    pin = pinocchio()
+    text = _fixed_chain_urdf()
+    document = description.read_document(MOBILE_UR5)
+    document['parameters']['Jr'] = 0.35
+    document['small_arm'] = {'urdf_xml': text, 'root_link': 'world', 'tip_link': 'tcp',
+                             'armature': {'j1': 'Jr', 'j3': 0.02}}
+    system = load(document)
+    assert [str(j.armature) for j in system.small_arm.moving_joints] == ['Jr', '0', '0.02']
+    vehicle, mount = vehicle_model(pin, document['parameters'])
+    pin_model = pin.appendModel(vehicle, arm_model(pin, text), mount, pin.SE3.Identity())
+    pin_model.gravity.linear = np.array([0.0, 0.0, -9.81])
+    armature = np.zeros(pin_model.nv)
+    for name, value in (('j1', 0.35), ('j3', 0.02)):
+        armature[pin_model.joints[pin_model.getJointId(name)].idx_v] = value
+    pin_model.armature = armature
+    compare_with_pinocchio(compile_model(compose(system), backend=BACKEND), pin, pin_model,
+                           seed=22)
+    # the map names moving joints of the chain only
+    for bad, match in (({'f1': 0.1}, r"armature\.f1: is not a moving joint of the chain "
+                                     r"\(those are: j1, j2, j3\)"),
+                       (0.1, 'must be a mapping of joint name -> armature')):
+        document['small_arm']['armature'] = bad
+        with pytest.raises(DescriptionError, match=match):
+            load(document)
+    document['small_arm']['armature'] = {'j2': -1}
+    with pytest.raises(DescriptionError, match=r'small_arm\.joints\[2\]\.armature: must be '
+                                               r'>= 0'):
+        load(document)
