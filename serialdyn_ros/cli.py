@@ -561,6 +561,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .ros.call import add_parser as add_call_parser  # rclpy is imported only by a call
     add_call_parser(commands)
+    from .cli_identify import add_parser as add_identify_parser
+    add_identify_parser(commands)
 
     commands.add_parser('bench', help='run the benchmarks (source tree only; the '
                                       'arguments go to python -m bench.run)', add_help=False)

@@ -1,0 +1,391 @@
+r"""
+Least-squares identification of chosen parameters from recorded joint states and efforts.
+
+.. math::
+
+    B\,\tau_k - \tau_0(q_k, \dot q_k, \ddot q_k) = Y_b(q_k, \dot q_k, \ddot q_k)\,\pi_b ,
+    \qquad k = 1 \dots S
+
+stacked over the samples (every coordinate's row, so modal equations count too) and solved
+for the base parameters :math:`\pi_b` (:mod:`serialdyn_ros.core.regressor`).
+
+=====================  ==========  ===================================================
+Symbol                 Shape       Meaning
+=====================  ==========  ===================================================
+``time``               S           sample times (s), uniform after resampling
+``Q``, ``QD``, ``QDD`` S x N       coordinates (model order), rates, accelerations
+``effort``             S x n_j     efforts of the actuated joints (``B`` columns)
+``W``                  SN x r      the stacked base regressor
+``estimate``           r           :math:`\hat\pi_b = W^+ y`
+``covariance``         r x r       :math:`\hat\sigma^2 (W^T W)^{-1}`,
+                                   :math:`\hat\sigma^2 = \|y - W\hat\pi_b\|^2 / (SN - r)`
+=====================  ==========  ===================================================
+
+Filtering (zero phase): positions, given velocities and efforts are smoothed, velocities
+that are missing are differentiated from the positions and accelerations from the
+velocities, all with the same centred Savitzky-Golay filter (:func:`savitzky_golay`: a
+least-squares polynomial of ``order`` over ``window`` samples, evaluated at the centre, so
+no phase lag); the ``window // 2`` samples at each end are dropped.  Samples are put on a
+uniform grid (linear interpolation at the median spacing) when the spacing varies by more
+than 1 %.
+
+A chosen parameter is determined when it can be solved for from base parameters that are
+single monomials (``m6`` alone, then ``L6c = (m6*L6c) / m6``); its standard error follows
+from the base parameters' covariance (first-order propagation).
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+import math
+from typing import Any, Dict, List, Sequence, Tuple
+
+import numpy as np
+
+from .regressor import Regressor
+
+DEFAULT_WINDOW = 21
+DEFAULT_ORDER = 4
+JOINT_STATES = '/joint_states'
+
+
+class IdentificationError(ValueError):
+    """The recording cannot be used (missing columns, too short, bad numbers)."""
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Raw samples: times, positions (S x N), velocities (S x N, NaN = missing), efforts."""
+
+    time: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+    notes: Tuple[str, ...] = ()
+
+
+def _sorted_unique(time: np.ndarray, *arrays: np.ndarray) -> Tuple[np.ndarray, ...]:
+    order = np.argsort(time, kind='stable')
+    time = time[order]
+    keep = np.concatenate([[True], np.diff(time) > 0.0])
+    return (time[keep],) + tuple(a[order][keep] for a in arrays)
+
+
+def _recording(time, position, velocity, effort, notes=()) -> Recording:
+    arrays = [np.asarray(a, dtype=float) for a in (time, position, velocity, effort)]
+    if not np.all(np.isfinite(arrays[0])) or not np.all(np.isfinite(arrays[1])) \
+            or not np.all(np.isfinite(arrays[3])):
+        raise IdentificationError('times, positions and efforts must be finite numbers')
+    time, position, velocity, effort = _sorted_unique(*arrays)
+    return Recording(time, position, velocity, effort, tuple(notes))
+
+
+def read_csv(path: str, coordinates: Sequence[str], actuated: Sequence[str]) -> Recording:
+    """Read ``time,pos.<coordinate>...,vel.<coordinate>...,eff.<joint>...`` (vel optional)."""
+    try:
+        with open(path, newline='', encoding='utf-8') as stream:
+            rows = list(csv.reader(stream))
+    except (OSError, UnicodeDecodeError) as error:
+        raise IdentificationError(f'cannot read {path}: {error}') from None
+    if not rows:
+        raise IdentificationError(f'{path} is empty')
+    header = [h.strip() for h in rows[0]]
+    index = {name: k for k, name in enumerate(header)}
+    needed = ['time'] + [f'pos.{c}' for c in coordinates] + [f'eff.{j}' for j in actuated]
+    missing = [name for name in needed if name not in index]
+    if missing:
+        raise IdentificationError(f'{path}: missing column(s) {", ".join(missing)}')
+    try:
+        data = np.array([[float(v) for v in row] for row in rows[1:] if row], dtype=float)
+    except ValueError as error:
+        raise IdentificationError(f'{path}: {error}') from None
+    if data.ndim != 2 or data.shape[0] == 0 or data.shape[1] != len(header):
+        raise IdentificationError(f'{path}: every row must have {len(header)} numbers')
+
+    def columns(names: Sequence[str]) -> np.ndarray:
+        return np.stack([data[:, index[n]] if n in index else np.full(len(data), np.nan)
+                         for n in names], axis=1).reshape(len(data), len(names))
+
+    return _recording(data[:, index['time']], columns([f'pos.{c}' for c in coordinates]),
+                      columns([f'vel.{c}' for c in coordinates]),
+                      columns([f'eff.{j}' for j in actuated]))
+
+
+def read_mcap(path: str, coordinates: Sequence[str], actuated: Sequence[str],
+              topic: str = JOINT_STATES) -> Recording:
+    """Read ``sensor_msgs/JointState`` messages of ``topic`` from an MCAP file (ros2 profile)."""
+    try:
+        from mcap.reader import make_reader
+        from mcap_ros2.decoder import DecoderFactory
+    except ImportError:
+        raise IdentificationError("reading MCAP needs mcap-ros2-support: pip install "
+                                  "'serialdyn_ros[record]'") from None
+    times, positions, velocities, efforts = [], [], [], []
+    skipped = 0
+    try:
+        with open(path, 'rb') as stream:
+            reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+            messages = [(m.log_time, msg) for _, _, m, msg
+                        in reader.iter_decoded_messages(topics=[topic])]
+        for log_time, msg in messages:
+            names = list(msg.name)
+            slot = {name: k for k, name in enumerate(names)}
+            if any(c not in slot for c in coordinates) or len(msg.position) != len(names) \
+                    or len(msg.effort) != len(names):
+                skipped += 1
+                continue
+            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            times.append(stamp if stamp > 0.0 else 1e-9 * log_time)
+            positions.append([msg.position[slot[c]] for c in coordinates])
+            velocity = list(msg.velocity)
+            velocities.append([velocity[slot[c]] if len(velocity) == len(names) else np.nan
+                               for c in coordinates])
+            efforts.append([msg.effort[slot[j]] for j in actuated])
+    except (OSError, ValueError, KeyError, AttributeError) as error:
+        raise IdentificationError(f'cannot read {path}: {error}') from None
+    except Exception as error:  # the mcap library's own errors (bad magic, bad records)
+        raise IdentificationError(f'cannot read {path}: {type(error).__name__}: '
+                                  f'{error}') from None
+    if not times:
+        raise IdentificationError(f'{path}: no {topic} message with position and effort of '
+                                  f'{", ".join(coordinates)}')
+    notes = [f'{skipped} message(s) without every coordinate skipped'] if skipped else []
+    return _recording(times, positions, velocities, efforts, notes)
+
+
+def read_recording(path: str, coordinates: Sequence[str], actuated: Sequence[str]) -> Recording:
+    """Read a CSV or an MCAP file (by its extension)."""
+    if path.lower().endswith('.mcap'):
+        return read_mcap(path, coordinates, actuated)
+    return read_csv(path, coordinates, actuated)
+
+
+def savitzky_golay_weights(window: int, order: int, derivative: int,
+                           step: float) -> np.ndarray:
+    """Return the centred Savitzky-Golay weights of the ``derivative`` at the middle sample."""
+    if window < 3 or window % 2 == 0:
+        raise IdentificationError(f'window must be an odd number >= 3, got {window}')
+    if not 0 <= derivative <= order < window:
+        raise IdentificationError(f'need derivative <= order < window, got {derivative}, '
+                                  f'{order}, {window}')
+    half = window // 2
+    x = np.arange(-half, half + 1, dtype=float)
+    vandermonde = np.vander(x, order + 1, increasing=True)          # window x (order+1)
+    pseudo = np.linalg.pinv(vandermonde)                            # (order+1) x window
+    return pseudo[derivative] * math.factorial(derivative) / step ** derivative
+
+
+def savitzky_golay(x: np.ndarray, window: int, order: int, derivative: int,
+                   step: float) -> np.ndarray:
+    """Return the filtered ``derivative`` of the columns of ``x`` (S - window + 1 rows)."""
+    weights = savitzky_golay_weights(window, order, derivative, step)
+    x = np.asarray(x, dtype=float)
+    count = x.shape[0] - window + 1
+    out = np.zeros((count,) + x.shape[1:])
+    for k, w in enumerate(weights):
+        out += w * x[k:k + count]
+    return out
+
+
+def _uniform(recording: Recording) -> Tuple[Recording, float, List[str]]:
+    time = recording.time
+    if time.size < 2:
+        raise IdentificationError('the recording needs at least two samples')
+    steps = np.diff(time)
+    step = float(np.median(steps))
+    notes = list(recording.notes)
+    if np.max(np.abs(steps - step)) <= 0.01 * step:
+        return recording, step, notes
+    grid = time[0] + step * np.arange(int(math.floor((time[-1] - time[0]) / step)) + 1)
+
+    def resample(a: np.ndarray) -> np.ndarray:
+        return np.stack([np.interp(grid, time, a[:, j]) for j in range(a.shape[1])], axis=1)
+
+    notes.append(f'non-uniform sampling: resampled at {step:.6g} s')
+    return Recording(grid, resample(recording.position), resample(recording.velocity),
+                     resample(recording.effort)), step, notes
+
+
+def filtered_states(recording: Recording, window: int = DEFAULT_WINDOW,
+                    order: int = DEFAULT_ORDER):
+    """Return ``(time, Q, QD, QDD, effort, notes)``: filtered, ends trimmed (see module)."""
+    recording, step, notes = _uniform(recording)
+    if recording.time.size < window + 1:
+        raise IdentificationError(f'the recording has {recording.time.size} samples; the '
+                                  f'filter window needs more than {window}')
+    half = window // 2
+    time = recording.time[half:recording.time.size - half]
+    Q = savitzky_golay(recording.position, window, order, 0, step)
+    QD = savitzky_golay(recording.position, window, order, 1, step)
+    measured = ~np.any(np.isnan(recording.velocity), axis=0)
+    if np.any(measured):
+        QD[:, measured] = savitzky_golay(recording.velocity[:, measured], window, order, 0,
+                                         step)
+    # Accelerations: d/dt of the measured velocities, else the second derivative of q.
+    QDD = savitzky_golay(recording.position, window, order, 2, step)
+    if np.any(measured):
+        QDD[:, measured] = savitzky_golay(recording.velocity[:, measured], window, order, 1,
+                                          step)
+    effort = savitzky_golay(recording.effort, window, order, 0, step)
+    return time, Q, QD, QDD, effort, notes
+
+
+@dataclass
+class Identification:
+    """The estimate: base parameters, chosen parameters where determined, quality figures."""
+
+    base_labels: Tuple[str, ...]
+    estimate: np.ndarray
+    standard_error: np.ndarray
+    covariance: np.ndarray
+    condition_number: float
+    residual_rms: float
+    samples: int
+    dropped: Dict[str, List[str]]
+    physical: Dict[str, Tuple[float, float]] = field(default_factory=dict)
+    undetermined: Tuple[str, ...] = ()
+    notes: Tuple[str, ...] = ()
+    filter: Dict[str, Any] = field(default_factory=dict)
+
+    def settings(self) -> Dict[str, float]:
+        """Return the determined chosen parameters by name (for ``--set`` / ``values.*``)."""
+        return {name: value for name, (value, _) in self.physical.items()}
+
+    def to_json(self) -> Dict[str, Any]:
+        """Return a JSON-ready dictionary."""
+        values = self.settings()
+        return {
+            'base_parameters': [
+                {'name': name, 'estimate': float(v), 'standard_error': float(s)}
+                for name, v, s in zip(self.base_labels, self.estimate, self.standard_error)],
+            'parameters': {name: {'estimate': float(v), 'standard_error': float(s)}
+                           for name, (v, s) in self.physical.items()},
+            'undetermined': list(self.undetermined),
+            'dropped': self.dropped,
+            'condition_number': float(self.condition_number),
+            'residual_rms': float(self.residual_rms),
+            'samples': int(self.samples),
+            'filter': self.filter,
+            'notes': list(self.notes),
+            'set': [f'{k}={v!r}' for k, v in values.items()],
+            'values': {f'values.{k}': float(v) for k, v in values.items()},
+        }
+
+    def to_text(self) -> str:
+        """Return a readable report."""
+        lines = [f'{self.samples} samples, condition number {self.condition_number:.4g}, '
+                 f'residual RMS {self.residual_rms:.4g}']
+        lines += [f'note: {n}' for n in self.notes]
+        for kind, names in self.dropped.items():
+            if names:
+                lines.append(f'dropped ({kind}): {", ".join(names)}')
+        lines.append('base parameters:')
+        width = max(len(n) for n in self.base_labels)
+        for name, v, s in zip(self.base_labels, self.estimate, self.standard_error):
+            lines.append(f'  {name:<{width}}  {v: .9g}  +- {s:.3g}')
+        if self.physical:
+            lines.append('parameters:')
+            for name, (v, s) in self.physical.items():
+                lines.append(f'  {name:<{width}}  {v: .9g}  +- {s:.3g}')
+        if self.undetermined:
+            lines.append(f'not determined: {", ".join(self.undetermined)}')
+        if self.physical:
+            lines.append('--set ' + ' '.join(f'{k}={v!r}' for k, v in self.settings().items()))
+        return '\n'.join(lines)
+
+
+def _physical(regressor: Regressor, base, estimate: np.ndarray,
+              covariance: np.ndarray) -> Tuple[Dict[str, Tuple[float, float]], Tuple[str, ...]]:
+    """Solve for the chosen parameters from single-monomial base parameters."""
+    chosen = regressor.chosen
+    r = len(estimate)
+    known: Dict[int, Tuple[float, np.ndarray]] = {}    # symbol index -> (value, gradient)
+    pure = [k for k in range(r) if base.pure(k)]
+    progress = True
+    while progress:
+        progress = False
+        for k in pure:
+            exponents = regressor.monomials[base.columns[k]]
+            unknown = [i for i, e in enumerate(exponents) if e and i not in known]
+            if len(unknown) != 1 or exponents[unknown[0]] != 1:
+                continue
+            value = float(estimate[k])
+            gradient = np.zeros(r)
+            gradient[k] = 1.0
+            ok = True
+            for i, e in enumerate(exponents):
+                if e and i != unknown[0]:
+                    v, g = known[i]
+                    if v == 0.0:
+                        ok = False
+                        break
+                    # d(x / v**e) = dx / v**e - e x / v**(e+1) dv
+                    gradient = gradient / v ** e - e * value / v ** (e + 1) * g
+                    value = value / v ** e
+            if ok and np.isfinite(value):
+                known[unknown[0]] = (value, gradient)
+                progress = True
+    physical = {}
+    for i, name in enumerate(chosen):
+        if i in known:
+            value, gradient = known[i]
+            error = math.sqrt(max(float(gradient @ covariance @ gradient), 0.0))
+            physical[name] = (value, error)
+    return physical, tuple(c for i, c in enumerate(chosen) if i not in known)
+
+
+def identify(regressor: Regressor, numeric, time: np.ndarray, Q: np.ndarray,
+             QD: np.ndarray, QDD: np.ndarray, effort: np.ndarray,
+             notes: Sequence[str] = (), seed: int = 0) -> Identification:
+    """Return the least-squares estimate from filtered states and efforts (see module)."""
+    base = regressor.base_parameters(numeric, seed=seed)
+    Y, tau0 = regressor.evaluate_batch(numeric, Q, QD, QDD)
+    forces = np.asarray(effort, dtype=float) @ numeric.input_matrix().T
+    W = Y[:, :, list(base.columns)].reshape(-1, base.rank)
+    y = (forces - tau0).reshape(-1)
+    if not (np.all(np.isfinite(W)) and np.all(np.isfinite(y))):
+        raise IdentificationError('the regressor or the forces are not finite at some sample')
+    rows = W.shape[0]
+    if rows <= base.rank:
+        raise IdentificationError(f'{rows} equations for {base.rank} base parameters')
+    estimate, *_ = np.linalg.lstsq(W, y, rcond=None)
+    residual = y - W @ estimate
+    sigma2 = float(residual @ residual) / (rows - base.rank)
+    normal = W.T @ W
+    covariance = sigma2 * np.linalg.pinv(normal)
+    condition = float(np.linalg.cond(W))
+    physical, undetermined = _physical(regressor, base, estimate, covariance)
+    labels = regressor.labels
+    return Identification(
+        base_labels=base.labels, estimate=estimate,
+        standard_error=np.sqrt(np.maximum(np.diag(covariance), 0.0)),
+        covariance=covariance, condition_number=condition,
+        residual_rms=math.sqrt(float(residual @ residual) / rows), samples=int(len(Q)),
+        dropped={'zero': [labels[j] for j in base.zero],
+                 'dependent': [labels[j] for j in base.dependent]},
+        physical=physical, undetermined=undetermined, notes=tuple(notes))
+
+
+def identify_recording(regressor: Regressor, numeric, recording: Recording,
+                       window: int = DEFAULT_WINDOW,
+                       order: int = DEFAULT_ORDER) -> Identification:
+    """Filter a recording (see :func:`filtered_states`) and identify from it."""
+    time, Q, QD, QDD, effort, notes = filtered_states(recording, window, order)
+    result = identify(regressor, numeric, time, Q, QD, QDD, effort, notes)
+    result.filter = {'kind': 'savitzky-golay', 'window': int(window), 'order': int(order),
+                     'step': float(np.median(np.diff(recording.time)))}
+    return result
+
+
+def read_and_identify(regressor: Regressor, numeric, path: str,
+                      window: int = DEFAULT_WINDOW, order: int = DEFAULT_ORDER,
+                      ) -> Identification:
+    """Read ``path`` (CSV or MCAP) and identify the regressor's base parameters from it."""
+    recording = read_recording(path, regressor.coordinates, regressor.actuated)
+    return identify_recording(regressor, numeric, recording, window, order)
+
+
+__all__: Sequence[str] = ('IdentificationError', 'Identification', 'Recording', 'identify',
+                          'identify_recording', 'read_and_identify', 'read_csv', 'read_mcap',
+                          'savitzky_golay')

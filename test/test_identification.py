@@ -1,0 +1,164 @@
+"""
+Identification of a payload from recorded joint states: synthetic data of case 5.1.
+
+The efforts are computed here from the plant's ``NumericModel.generalized_forces`` (the
+compiled terms, not the regressor) along a smooth trajectory with analytic rates, written
+as the CSV the command reads; ``serialdyn identify`` must recover the plant's ``m6`` and
+``m6*L6c`` while the model it starts from has the description's values.
+"""
+
+import contextlib
+import io
+import json
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+
+from serialdyn_ros.cli import main
+from serialdyn_ros.core.evaluate import compile_model
+from serialdyn_ros.core.identification import (IdentificationError, read_csv,
+                                               savitzky_golay)
+from serialdyn_ros.core.pipeline import symbolic_model
+import systems
+
+PLANT = {'m6': 3.75, 'L6c': 0.23}     # 50 % heavier than the description's 2.5 kg
+
+
+def trajectory(times, size, seed=4):
+    """Return q, qd, qdd (S x N): sums of three sines per coordinate (analytic rates)."""
+    rng = np.random.default_rng(seed)
+    amplitude = rng.uniform(0.2, 0.8, (3, size))
+    frequency = rng.uniform(0.5, 3.0, (3, size))     # rad/s
+    phase = rng.uniform(0.0, 2 * np.pi, (3, size))
+    t = np.asarray(times)[:, None, None]
+    angle = frequency * t + phase
+    q = (amplitude * np.sin(angle)).sum(axis=1)
+    qd = (amplitude * frequency * np.cos(angle)).sum(axis=1)
+    qdd = (-amplitude * frequency ** 2 * np.sin(angle)).sum(axis=1)
+    return q, qd, qdd
+
+
+@pytest.fixture(scope='module')
+def recording(tmp_path_factory):
+    system = systems.build('case51')
+    plant = compile_model(symbolic_model(system), 'lambda').with_values(PLANT)
+    times = np.arange(0.0, 10.0, 1e-3)
+    q, qd, qdd = trajectory(times, plant.size)
+    forces = np.array([plant.generalized_forces(a, b, c) for a, b, c in zip(q, qd, qdd)])
+    effort = np.linalg.lstsq(plant.input_matrix(), forces.T, rcond=None)[0].T
+    folder = tmp_path_factory.mktemp('identify')
+    paths = {}
+    for name, with_velocity in (('full', True), ('positions', False)):
+        header = (['time'] + [f'pos.{c}' for c in plant.coordinates]
+                  + ([f'vel.{c}' for c in plant.coordinates] if with_velocity else [])
+                  + [f'eff.{j}' for j in plant.actuated])
+        columns = [times[:, None], q] + ([qd] if with_velocity else []) + [effort]
+        path = folder / f'{name}.csv'
+        np.savetxt(path, np.hstack(columns), delimiter=',', header=','.join(header),
+                   comments='', fmt='%.17g')
+        paths[name] = str(path)
+    return paths
+
+
+def identify(path, *extra):
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = main(['identify', 'mobile_manipulator', '--input', path,
+                     '--parameters', 'm6,L6c', '--format', 'json', *extra])
+    assert code == 0
+    return json.loads(out.getvalue())
+
+
+@pytest.mark.parametrize('kind', ['full', 'positions'])
+def test_identify_recovers_the_payload_noise_free(recording, kind):
+    result = identify(recording[kind])
+    base = {b['name']: b['estimate'] for b in result['base_parameters']}
+    assert set(base) == {'m6', 'm6*L6c', 'm6*L6c**2'}
+    m6, L6c = PLANT['m6'], PLANT['L6c']
+    assert_allclose(base['m6'], m6, rtol=1e-6)
+    assert_allclose(base['m6*L6c'], m6 * L6c, rtol=1e-6)
+    assert_allclose(base['m6*L6c**2'], m6 * L6c ** 2, rtol=1e-5)
+    parameters = result['parameters']
+    assert_allclose(parameters['m6']['estimate'], m6, rtol=1e-6)
+    assert_allclose(parameters['L6c']['estimate'], L6c, rtol=1e-6)
+    assert parameters['m6']['standard_error'] < 1e-6 * m6
+    assert result['undetermined'] == []
+    assert result['condition_number'] > 1.0
+    # The values to pass on: --set NAME=VALUE and the node's values.* parameters.
+    assert result['values'] == {'values.m6': parameters['m6']['estimate'],
+                                'values.L6c': parameters['L6c']['estimate']}
+    settings = dict(item.split('=') for item in result['set'])
+    assert_allclose(float(settings['m6']), m6, rtol=1e-6)
+    assert result['filter']['kind'] == 'savitzky-golay'
+
+
+def test_identify_text_output_and_refusals(recording, tmp_path, capsys):
+    assert main(['identify', 'mobile_manipulator', '--input', recording['full'],
+                 '--parameters', 'm6,L6c']) == 0
+    text = capsys.readouterr().out
+    assert 'condition number' in text and '--set m6=' in text
+    bad = tmp_path / 'bad.csv'
+    bad.write_text('time,pos.base_x\n0,0\n')
+    assert main(['identify', 'mobile_manipulator', '--input', str(bad),
+                 '--parameters', 'm6']) == 2
+    assert 'missing column(s) pos.base_y' in capsys.readouterr().err
+    assert main(['identify', 'mobile_manipulator', '--input', recording['full'],
+                 '--parameters', 'm9']) == 2
+    assert 'unknown parameter' in capsys.readouterr().err
+
+
+def test_savitzky_golay_is_exact_on_polynomials_and_zero_phase():
+    step = 0.01
+    t = np.arange(0.0, 1.0, step)
+    x = (1 + 2 * t - 3 * t ** 2 + 0.5 * t ** 4)[:, None]
+    window, order = 11, 4
+    middle = t[window // 2:len(t) - window // 2]
+    assert_allclose(savitzky_golay(x, window, order, 0, step)[:, 0],
+                    1 + 2 * middle - 3 * middle ** 2 + 0.5 * middle ** 4, atol=1e-12)
+    assert_allclose(savitzky_golay(x, window, order, 1, step)[:, 0],
+                    2 - 6 * middle + 2 * middle ** 3, atol=1e-9)
+    assert_allclose(savitzky_golay(x, window, order, 2, step)[:, 0],
+                    -6 + 6 * middle ** 2, atol=1e-6)
+    with pytest.raises(IdentificationError, match='odd'):
+        savitzky_golay(x, 10, 3, 0, step)
+
+
+def test_read_csv_sorts_and_drops_repeated_times(tmp_path):
+    path = tmp_path / 'r.csv'
+    path.write_text('time,pos.a,eff.a\n0.2,2,20\n0.1,1,10\n0.1,1,10\n')
+    recording = read_csv(str(path), ['a'], ['a'])
+    assert_allclose(recording.time, [0.1, 0.2])
+    assert_allclose(recording.position[:, 0], [1, 2])
+    assert np.all(np.isnan(recording.velocity))
+
+
+def test_identify_reads_joint_states_from_mcap(tmp_path):
+    """The same payload from an MCAP of /joint_states (the ros2 profile, CDR messages)."""
+    writer_module = pytest.importorskip('mcap_ros2.writer')
+    from serialdyn_ros.ros.record import message_definition
+    system = systems.build('case51')
+    plant = compile_model(symbolic_model(system), 'lambda').with_values(PLANT)
+    times = np.arange(0.0, 4.0, 1e-3)
+    q, qd, qdd = trajectory(times, plant.size, seed=9)
+    forces = np.array([plant.generalized_forces(a, b, c) for a, b, c in zip(q, qd, qdd)])
+    effort = np.linalg.lstsq(plant.input_matrix(), forces.T, rcond=None)[0].T
+    path = tmp_path / 'run.mcap'
+    with open(path, 'wb') as stream:
+        writer = writer_module.Writer(stream)
+        schema = writer.register_msgdef('sensor_msgs/msg/JointState',
+                                        message_definition('sensor_msgs/msg/JointState'))
+        names = list(reversed(plant.coordinates))        # any order: matched by name
+        order = [plant.coordinates.index(n) for n in names]
+        for k, t in enumerate(times):
+            stamp = int(round((100.0 + t) * 1e9))
+            writer.write_message('/joint_states', schema, {
+                'header': {'stamp': {'sec': stamp // 10 ** 9,
+                                     'nanosec': stamp % 10 ** 9}, 'frame_id': ''},
+                'name': names, 'position': q[k, order].tolist(),
+                'velocity': qd[k, order].tolist(), 'effort': effort[k, order].tolist()},
+                log_time=stamp, publish_time=stamp)
+        writer.finish()
+    result = identify(str(path))
+    assert_allclose(result['parameters']['m6']['estimate'], PLANT['m6'], rtol=1e-6)
+    assert_allclose(result['parameters']['L6c']['estimate'], PLANT['L6c'], rtol=1e-6)
