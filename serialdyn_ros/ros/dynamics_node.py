@@ -95,7 +95,7 @@ from serialdyn_ros.ros.model_service import ModelService
 from serialdyn_ros.ros.modes_service import ModesContext, ModesService
 from serialdyn_ros.ros.node_parameters import NodeParameters
 from serialdyn_ros.ros.parameters import node_parameters, ParameterTable, Settings
-from serialdyn_ros.ros.reference import add_trajectory_message, TrajectoryError
+from serialdyn_ros.ros.reference import prepare_trajectory_message, TrajectoryError
 from serialdyn_ros.ros.runtime import Runtime, StartupError
 from serialdyn_ros.ros.service_thread import CallbackGroupThread
 
@@ -246,9 +246,12 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         self.create_subscription(JointState, 'joint_states', self.joint_states_callback,
                                  sensor, event_callbacks=SubscriptionEventCallbacks(
                                      use_default_callbacks=False))
-        self.create_subscription(JointTrajectory, '~/reference', self.reference_callback,
-                                 reliable, event_callbacks=SubscriptionEventCallbacks(
-                                     use_default_callbacks=False))
+        # ~/reference is converted in its own thread (a long trajectory never holds up
+        # joint_states); the state path only installs the converted arrays.
+        self._reference_thread = CallbackGroupThread(self, 'serialdyn-reference')
+        self._reference_thread.create_subscription(JointTrajectory, '~/reference',
+                                                   self.reference_callback, reliable)
+        self._reference_thread.start()
         self.create_service(Trigger, '~/describe', self.describe_callback)
         self._diagnostics_period = float(self.get_parameter('diagnostics_period').value)
         self._next_diagnostics = time.monotonic() + self._diagnostics_period
@@ -281,10 +284,11 @@ class DynamicsNode(NodeParameters, ModelService, Node):
 
     def destroy_node(self) -> None:
         """Stop the worker and query threads and the worker node, then destroy this node."""
-        queries = getattr(self, '_query_thread', None)
-        if queries is not None:
-            queries.stop()
-            self._query_thread = None
+        for name in ('_query_thread', '_reference_thread'):
+            thread = getattr(self, name, None)
+            if thread is not None:
+                thread.stop()
+                setattr(self, name, None)
         self._stop_worker()
         super().destroy_node()
 
@@ -319,6 +323,8 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         timeout = self._settings.state_timeout
         if timeout > 0.0 and now - state.oldest_required() > timeout:
             return
+        if rt.incoming_references:
+            rt.install_references()
         try:
             self._update(rt, msg, start)
         except Exception as error:  # noqa: B902 - never crash on input; report instead
@@ -405,13 +411,13 @@ class DynamicsNode(NodeParameters, ModelService, Node):
 
     # -- reference ----------------------------------------------------------------------
     def reference_callback(self, msg: JointTrajectory) -> None:
-        """Accept a desired trajectory (or setpoint) for actuated joints, by name."""
+        """Convert a desired trajectory (or setpoint) by name (reference thread)."""
         rt = self._rt
         try:
             if rt is None:
                 raise TrajectoryError(f'no model yet (waiting for {self._topic})')
-            add_trajectory_message(rt.reference, msg, self._now,
-                                   self._settings.max_trajectory_points)
+            rt.incoming_references.append(prepare_trajectory_message(
+                rt.reference, msg, self._now, self._settings.max_trajectory_points))
         except TrajectoryError as error:
             self._status.count('reference_rejected')
             self.get_logger().warning(f'rejected a reference: {error}',
@@ -425,6 +431,8 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         self._wanted_terms = [pub.get_subscription_count() > 0
                               for pub in self._term_publishers]
         self.swap_callback()
+        if self._rt is not None and self._rt.incoming_references:
+            self._rt.install_references()
         if self._rt is None:
             self.get_logger().warning(f'waiting for the robot description on {self._topic} '
                                       '(no outputs until it arrives)',

@@ -73,6 +73,19 @@ class ReferenceTracker:
         per point, every row empty (not given) or every row full.  Raise
         :class:`TrajectoryError` with the reason when the message is unusable.
         """
+        self.install(self.prepare(joint_names, start, times_from_start, positions,
+                                  velocities, accelerations))
+
+    def prepare(self, joint_names: Sequence[str], start: float,
+                times_from_start: Sequence[float], positions: Sequence[Sequence[float]],
+                velocities: Sequence[Sequence[float]],
+                accelerations: Sequence[Sequence[float]]) -> Tuple[Any, ...]:
+        """
+        Check and convert a trajectory (as :meth:`add`) without changing the tracker.
+
+        Safe to call from another thread; :meth:`install` the result where the tracker
+        is sampled.
+        """
         names = list(joint_names)
         if not names:
             raise TrajectoryError('joint_names is empty')
@@ -97,9 +110,14 @@ class ReferenceTracker:
         if not math.isfinite(start):
             raise TrajectoryError('the start time is not finite')
         idx = np.array([self.index[n] for n in names], dtype=int)
+        return (idx, start + times, pos, vel, acc)
+
+    def install(self, entry: Tuple[Any, ...]) -> None:
+        """Take over the joints of a trajectory from :meth:`prepare` (cheap: no conversion)."""
+        idx = entry[0]
         entry_id = self._next_id
         self._next_id += 1
-        self._entries[entry_id] = (idx, start + times, pos, vel, acc)
+        self._entries[entry_id] = entry
         self._source[idx] = entry_id
         live = set(self._source.tolist())
         for old in [k for k in self._entries if k not in live]:
@@ -129,6 +147,12 @@ def add_trajectory_message(tracker: ReferenceTracker, msg: Any, now: Callable[[]
     when the stamp is zero.  A message with more than ``max_points`` points is refused
     before anything is converted.  Raise :class:`TrajectoryError` with the reason.
     """
+    tracker.install(prepare_trajectory_message(tracker, msg, now, max_points))
+
+
+def prepare_trajectory_message(tracker: ReferenceTracker, msg: Any, now: Callable[[], float],
+                               max_points: Optional[int] = None) -> Tuple[Any, ...]:
+    """Check and convert a trajectory message as :func:`add_trajectory_message` (no change)."""
     points = msg.points
     if max_points is not None and len(points) > max_points:
         raise TrajectoryError(f'the trajectory has {len(points)} points, more than '
@@ -138,7 +162,7 @@ def add_trajectory_message(tracker: ReferenceTracker, msg: Any, now: Callable[[]
     if start == 0.0:
         start = now()
     try:
-        tracker.add(
+        return tracker.prepare(
             msg.joint_names, start,
             [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in points],
             [p.positions for p in points], [p.velocities for p in points],
