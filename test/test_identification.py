@@ -162,3 +162,17 @@ def test_identify_reads_joint_states_from_mcap(tmp_path):
     result = identify(str(path))
     assert_allclose(result['parameters']['m6']['estimate'], PLANT['m6'], rtol=1e-6)
     assert_allclose(result['parameters']['L6c']['estimate'], PLANT['L6c'], rtol=1e-6)
+
+
+def test_a_stray_stamp_splits_the_recording_and_the_longest_stretch_is_used():
+    """A first message stamped before the clock started (as in a demo recording)."""
+    from serialdyn_ros.core.identification import filtered_states, Recording
+    time = np.concatenate([[1e-3], 1800.0 + 1e-3 * np.arange(200)])
+    x = np.sin(time - time[1])[:, None]
+    x[0] = 5.0
+    recording = Recording(time, x, np.full_like(x, np.nan), x.copy())
+    t, Q, QD, QDD, effort, notes = filtered_states(recording, window=11, order=3)
+    assert len(t) == 200 - 10 and t[0] == time[6]
+    assert_allclose(Q[:, 0], np.sin(t - time[1]), atol=1e-6)
+    assert_allclose(QD[:, 0], np.cos(t - time[1]), atol=1e-5)
+    assert any('1 gap(s)' in n and '200 of 201 samples' in n for n in notes)

@@ -27,7 +27,8 @@ velocities, all with the same centred Savitzky-Golay filter (:func:`savitzky_gol
 least-squares polynomial of ``order`` over ``window`` samples, evaluated at the centre, so
 no phase lag); the ``window // 2`` samples at each end are dropped.  Samples are put on a
 uniform grid (linear interpolation at the median spacing) when the spacing varies by more
-than 1 %.
+than 1 %; a gap of more than :data:`GAP_STEPS` median steps (a stray stamp, a pause) splits
+the recording and the longest stretch is used (the notes say so).
 
 A chosen parameter is determined when it can be solved for from base parameters that are
 single monomials (``m6`` alone, then ``L6c = (m6*L6c) / m6``); its standard error follows
@@ -48,6 +49,8 @@ from .regressor import Regressor
 DEFAULT_WINDOW = 21
 DEFAULT_ORDER = 4
 JOINT_STATES = '/joint_states'
+#: A spacing over this many median steps splits the recording (the longest part is used).
+GAP_STEPS = 10
 
 
 class IdentificationError(ValueError):
@@ -135,8 +138,8 @@ def read_mcap(path: str, coordinates: Sequence[str], actuated: Sequence[str],
                     or len(msg.effort) != len(names):
                 skipped += 1
                 continue
-            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            times.append(stamp if stamp > 0.0 else 1e-9 * log_time)
+            stamp = int(msg.header.stamp.sec) * 10 ** 9 + int(msg.header.stamp.nanosec)
+            times.append(stamp if stamp > 0 else int(log_time))
             positions.append([msg.position[slot[c]] for c in coordinates])
             velocity = list(msg.velocity)
             velocities.append([velocity[slot[c]] if len(velocity) == len(names) else np.nan
@@ -151,7 +154,10 @@ def read_mcap(path: str, coordinates: Sequence[str], actuated: Sequence[str],
         raise IdentificationError(f'{path}: no {topic} message with position and effort of '
                                   f'{", ".join(coordinates)}')
     notes = [f'{skipped} message(s) without every coordinate skipped'] if skipped else []
-    return _recording(times, positions, velocities, efforts, notes)
+    # Seconds from the earliest stamp, from integer nanoseconds (no rounding at 1e9 s).
+    first = min(times)
+    seconds = [1e-9 * (t - first) for t in times]
+    return _recording(seconds, positions, velocities, efforts, notes)
 
 
 def read_recording(path: str, coordinates: Sequence[str], actuated: Sequence[str]) -> Recording:
@@ -195,6 +201,21 @@ def _uniform(recording: Recording) -> Tuple[Recording, float, List[str]]:
     steps = np.diff(time)
     step = float(np.median(steps))
     notes = list(recording.notes)
+    breaks = np.flatnonzero(steps > GAP_STEPS * step)
+    if breaks.size:
+        # A stray stamp or a pause: keep the longest stretch without a gap.
+        edges = np.concatenate([[0], breaks + 1, [time.size]])
+        longest = int(np.argmax(np.diff(edges)))
+        keep = slice(int(edges[longest]), int(edges[longest + 1]))
+        recording = Recording(time[keep], recording.position[keep],
+                              recording.velocity[keep], recording.effort[keep])
+        notes.append(f'{breaks.size} gap(s) over {GAP_STEPS} sample steps: used the longest '
+                     f'stretch, {recording.time.size} of {time.size} samples')
+        time = recording.time
+        if time.size < 2:
+            raise IdentificationError('no two samples without a gap')
+        steps = np.diff(time)
+        step = float(np.median(steps))
     if np.max(np.abs(steps - step)) <= 0.01 * step:
         return recording, step, notes
     grid = time[0] + step * np.arange(int(math.floor((time[-1] - time[0]) / step)) + 1)
