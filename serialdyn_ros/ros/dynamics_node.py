@@ -85,7 +85,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from serialdyn_ros.core.control import TERM_LIMIT
 from serialdyn_ros.core.description import DescriptionError, System
-from serialdyn_ros.core.joint_state import INVALID, READY, STATE_LIMIT
+from serialdyn_ros.core.joint_state import IGNORED, INVALID, READY, STATE_LIMIT
 from serialdyn_ros.core.pipeline import build_model
 from serialdyn_ros.ros.common import (
     CHAIN_END_PARAMETERS, events_executor_available, load_description, run_node, usage_text)
@@ -314,8 +314,8 @@ class DynamicsNode(NodeParameters, ModelService, Node):
                                       f'({state.invalid_count} so far)',
                                       throttle_duration_sec=5.0)
             return
-        if not state.ready:
-            return
+        if outcome is IGNORED or not state.ready:
+            return                          # only unknown names, or not complete yet
         if outcome is READY:
             rt.reference.hold_at(state.q[state.required], forget=False)
             self.get_logger().info('all actuated joints received; holding ' + ', '.join(
