@@ -176,3 +176,50 @@ def test_a_stray_stamp_splits_the_recording_and_the_longest_stretch_is_used():
     assert_allclose(Q[:, 0], np.sin(t - time[1]), atol=1e-6)
     assert_allclose(QD[:, 0], np.cos(t - time[1]), atol=1e-5)
     assert any('1 gap(s)' in n and '200 of 201 samples' in n for n in notes)
+
+
+def test_inertias_folded_into_base_parameters_are_solved_for(recording):
+    """I6z + m6*L6c**2 and I6y + m6*L6c**2 are base parameters; m6, L6c known give I6z, I6y."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(['identify', 'mobile_manipulator', '--input', recording['full'],
+                     '--parameters', 'm6,L6c,I6z,I6y', '--format', 'json']) == 0
+    result = json.loads(out.getvalue())
+    names = {b['name'] for b in result['base_parameters']}
+    assert {'I6z + m6*L6c**2', 'I6y + m6*L6c**2'} <= names
+    assert result['dropped']['dependent'] == ['m6*L6c**2']
+    found = {k: v['estimate'] for k, v in result['parameters'].items()}
+    description = systems.build('case51').parameters
+    assert_allclose(found['m6'], PLANT['m6'], rtol=1e-6)
+    assert_allclose(found['L6c'], PLANT['L6c'], rtol=1e-6)
+    assert_allclose(found['I6z'], float(description['I6z']), rtol=1e-5)
+    assert_allclose(found['I6y'], float(description['I6y']), rtol=1e-5)
+
+
+def test_standard_errors_of_the_parameters_are_first_order_propagation():
+    """sqrt(g^T C g) with C = e_k e_k^T is |d parameter / d base_k|: finite differences."""
+    from serialdyn_ros.core.identification import _physical
+    from serialdyn_ros.core.regressor import Regressor
+    model = symbolic_model(systems.build('case51'))
+    regressor = Regressor(model, ['m6', 'L6c', 'I6z', 'I6y'])
+    base = regressor.base_parameters(compile_model(model, 'lambda'))
+    assert 'I6z + m6*L6c**2' in base.labels      # the folded route is exercised too
+    values = {'m6': 3.0, 'L6c': 0.3, 'I6z': 0.05, 'I6y': 0.06}
+    estimate = base.values(regressor.parameter_values(values))
+    r = base.rank
+    exact, undetermined = _physical(regressor, base, estimate, np.zeros((r, r)))
+    assert undetermined == ()
+    assert_allclose([exact[n][0] for n in values], list(values.values()), rtol=1e-12)
+    for k in range(r):
+        unit = np.zeros((r, r))
+        unit[k, k] = 1.0
+        errors, _ = _physical(regressor, base, estimate, unit)
+        h = 1e-6 * max(1.0, abs(estimate[k]))
+        up, down = estimate.copy(), estimate.copy()
+        up[k] += h
+        down[k] -= h
+        plus, _ = _physical(regressor, base, up, unit)
+        minus, _ = _physical(regressor, base, down, unit)
+        for name in values:
+            slope = (plus[name][0] - minus[name][0]) / (2 * h)
+            assert_allclose(errors[name][1], abs(slope), rtol=1e-5, atol=1e-9)

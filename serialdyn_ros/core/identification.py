@@ -30,9 +30,10 @@ uniform grid (linear interpolation at the median spacing) when the spacing varie
 than 1 %; a gap of more than :data:`GAP_STEPS` median steps (a stray stamp, a pause) splits
 the recording and the longest stretch is used (the notes say so).
 
-A chosen parameter is determined when it can be solved for from base parameters that are
-single monomials (``m6`` alone, then ``L6c = (m6*L6c) / m6``); its standard error follows
-from the base parameters' covariance (first-order propagation).
+A chosen parameter is determined when it can be solved for from the base parameters,
+single monomials first (``m6`` alone, then ``L6c = (m6*L6c) / m6``, then
+``I6z = (I6z + m6*L6c**2) - m6 L6c^2``); its standard error follows from the base
+parameters' covariance (first-order propagation).
 """
 
 from __future__ import annotations
@@ -316,37 +317,63 @@ class Identification:
         return '\n'.join(lines)
 
 
+def _known_monomial(exponents: Sequence[int], known: Dict[int, Tuple[float, np.ndarray]],
+                    skip: int, size: int) -> Tuple[float, np.ndarray]:
+    """Return the value and gradient of the monomial's known factors (all but ``skip``)."""
+    value, gradient = 1.0, np.zeros(size)
+    for i, e in enumerate(exponents):
+        if e and i != skip:
+            v, g = known[i]
+            gradient = gradient * v ** e + value * e * v ** (e - 1) * g
+            value *= v ** e
+    return value, gradient
+
+
 def _physical(regressor: Regressor, base, estimate: np.ndarray,
               covariance: np.ndarray) -> Tuple[Dict[str, Tuple[float, float]], Tuple[str, ...]]:
-    """Solve for the chosen parameters from single-monomial base parameters."""
+    r"""
+    Solve for the chosen parameters from the base parameters, single monomials first.
+
+    A base parameter :math:`\sum_j c_j m_j` gives a symbol :math:`s` when every monomial
+    but one is known and that one is :math:`s` (power 1) times known factors.
+    """
     chosen = regressor.chosen
     r = len(estimate)
     known: Dict[int, Tuple[float, np.ndarray]] = {}    # symbol index -> (value, gradient)
-    pure = [k for k in range(r) if base.pure(k)]
+    terms = []
+    for k in range(r):
+        row = [(1.0, regressor.monomials[base.columns[k]])]
+        row += [(float(base.beta[k, j]), regressor.monomials[d])
+                for j, d in enumerate(base.dependent) if base.beta[k, j] != 0.0]
+        terms.append(row)
+    order = sorted(range(r), key=lambda k: len(terms[k]))     # single monomials first
     progress = True
     while progress:
         progress = False
-        for k in pure:
-            exponents = regressor.monomials[base.columns[k]]
+        for k in order:
+            open_terms = [t for t, (_, m) in enumerate(terms[k])
+                          if any(e and i not in known for i, e in enumerate(m))]
+            if len(open_terms) != 1:
+                continue
+            factor, exponents = terms[k][open_terms[0]]
             unknown = [i for i, e in enumerate(exponents) if e and i not in known]
             if len(unknown) != 1 or exponents[unknown[0]] != 1:
                 continue
             value = float(estimate[k])
             gradient = np.zeros(r)
             gradient[k] = 1.0
-            ok = True
-            for i, e in enumerate(exponents):
-                if e and i != unknown[0]:
-                    v, g = known[i]
-                    if v == 0.0:
-                        ok = False
-                        break
-                    # d(x / v**e) = dx / v**e - e x / v**(e+1) dv
-                    gradient = gradient / v ** e - e * value / v ** (e + 1) * g
-                    value = value / v ** e
-            if ok and np.isfinite(value):
-                known[unknown[0]] = (value, gradient)
-                progress = True
+            for t, (c, m) in enumerate(terms[k]):
+                if t != open_terms[0]:
+                    v, g = _known_monomial(m, known, -1, r)
+                    value -= c * v
+                    gradient = gradient - c * g
+            v, g = _known_monomial(exponents, known, unknown[0], r)
+            scale = factor * v
+            if scale == 0.0 or not np.isfinite(value / scale):
+                continue
+            known[unknown[0]] = (value / scale, (gradient - value / scale * factor * g)
+                                 / scale)
+            progress = True
     physical = {}
     for i, name in enumerate(chosen):
         if i in known:
