@@ -14,6 +14,7 @@ Process lifecycle of the installed ``dynamics_node``: start-up, reloads, service
   node).
 """
 
+import json
 import os
 import re
 import shutil
@@ -25,11 +26,14 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+import yaml
 
 import ros_helpers
-from ros_helpers import Process, RosClient
+from ros_helpers import Process, RosClient, wait_until
 from serialdyn_ros.core.description import system_from_document
 from serialdyn_ros.core.pipeline import build_model
+from systems import random_rigid_text
 
 pytestmark = pytest.mark.integration
 
@@ -38,6 +42,8 @@ JOINTS = ('base_x', 'base_y', 'base_yaw', 'shoulder_yaw', 'shoulder_pitch', 'elb
 TERMS = ('inertia', 'coriolis', 'gravity', 'stiffness_forces', 'coupling/inertia_load',
          'coupling/inertia_coupling')
 STOPS = int(os.environ.get('SERIALDYN_LIFECYCLE_STOPS', '6'))
+#: Minutes of deriving and compiling (9 joints, random full inertias and axes).
+SLOW = yaml.safe_load(random_rigid_text(7, large_joints=4, small_joints=5))
 NOISE = re.compile(r'\[(ERROR|FATAL)\]|Traceback')
 
 
@@ -127,3 +133,133 @@ def test_stops_under_traffic_are_quiet(installed_prefix, work, ros):
     finally:
         stream.stop()
 
+
+def _write_slow(path):
+    path.write_text(yaml.safe_dump(SLOW, sort_keys=False))
+    return path
+
+
+def _child_pid(process, after=0):
+    """Return the pid of the build process the node logged (the last one after ``after``)."""
+    found = re.findall(r'child process \(pid (\d+)', process.output()[after:])
+    assert found, process.output()[-3000:]
+    return int(found[-1])
+
+
+def _gone(pid, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with open(f'/proc/{pid}/stat') as handle:
+                if handle.read().split()[2] == 'Z':
+                    return True
+        except OSError:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_a_long_startup_logs_progress_and_stops_at_once(installed_prefix, work, sig):
+    process = _start(installed_prefix, work, _write_slow(work / 'slow.yaml'))
+    wait_until(lambda: 'deriving the equations' in process.output() or not process.alive(),
+               120.0, 'the start-up progress in the log')
+    output = process.output()
+    assert process.alive(), output
+    assert re.search(r"building 'random_rigid_7' \(9 coordinates\) in a child process",
+                     output), output
+    pid = _child_pid(process)
+    _assert_quiet(process, process.stop(sig, timeout=10.0))
+    assert _gone(pid), f'build process {pid} outlived the node'
+
+
+def test_a_system_beyond_max_coordinates_is_refused(installed_prefix, work):
+    process = _start(installed_prefix, work, _write_slow(work / 'too_big.yaml'),
+                     'max_coordinates:=8')
+    assert process.wait(60.0) == 1, process.output()
+    output = process.output()
+    assert '9 coordinates' in output and 'max_coordinates = 8' in output, output
+    assert 'child process' not in output and 'Traceback' not in output, output
+
+
+def _describe(ros):
+    response = ros.call(Trigger, f'{NODE}/describe', timeout=30.0)
+    assert response.success, response.message
+    return json.loads(response.message)
+
+
+def test_a_slow_reload_keeps_the_loop_and_stops_at_its_time_limit(installed_prefix, work,
+                                                                   ros):
+    system_file = work / 'reload.yaml'
+    shutil.copy(ros_helpers.CONFIG / 'mobile_manipulator.yaml', system_file)
+    process = _start(installed_prefix, work, system_file, 'reload_timeout:=6.0')
+    ros_helpers.wait_for_service(ros, process, f'{NODE}/describe')
+    commands = ros.subscribe(Float64MultiArray, f'{NODE}/commands')
+    stream = Stream(ros, rate=200.0)
+    try:
+        assert commands.wait_for(lambda msg: True, timeout=30.0), process.output()[-3000:]
+        _write_slow(system_file)
+        result = {}
+        mark, sent = commands.mark(), stream.sent
+        caller = threading.Thread(target=lambda: result.setdefault(
+            'reload', ros.call(Trigger, f'{NODE}/reload', timeout=120.0)))
+        caller.start()
+        wait_until(lambda: 'deriving the equations' in process.output(), 60.0,
+                   'the reload to start building')
+        during = _describe(ros)             # answered while the reload builds
+        assert during['system'] == 'mobile_manipulator'
+        caller.join(120.0)
+        received, sent = commands.mark() - mark, stream.sent - sent
+        response = result['reload']
+        assert not response.success and 'reload_timeout' in response.message, response
+        assert received >= 0.5 * sent, (received, sent)
+        after = _describe(ros)
+        assert after['system'] == 'mobile_manipulator'
+        assert after['model']['reload_failures'] == 1
+        assert commands.wait_for(lambda msg: True, timeout=10.0, since=commands.mark())
+        # a SIGINT during a reload stops the node at once, the build process too
+        length = len(process.output())
+        caller = threading.Thread(target=lambda: result.setdefault(
+            'second', ros.call(Trigger, f'{NODE}/reload', timeout=60.0)), daemon=True)
+        caller.start()
+        wait_until(lambda: 'child process' in process.output()[length:], 60.0,
+                   'the second reload to start')
+        pid = _child_pid(process, length)
+        _assert_quiet_except_reload(process, process.stop(signal.SIGINT, timeout=10.0))
+        assert _gone(pid), f'build process {pid} outlived the node'
+    finally:
+        stream.stop()
+        if process.alive():
+            process.stop(signal.SIGKILL)
+
+
+def _assert_quiet_except_reload(process, code):
+    """Exit 0; the only ERROR lines are the reload failures the test provoked."""
+    output = process.output()
+    assert code == 0, output[-3000:]
+    noisy = [line for line in output.splitlines()
+             if NOISE.search(line) and 'reload failed' not in line]
+    assert not noisy, '\n'.join(noisy)
+
+
+def test_the_services_are_the_nodes_own(installed_prefix, work, ros):
+    system_file = work / 'services.yaml'
+    shutil.copy(ros_helpers.CONFIG / 'mobile_manipulator.yaml', system_file)
+    process = _start(installed_prefix, work, system_file)
+    try:
+        ros_helpers.wait_for_service(ros, process, f'{NODE}/describe')
+        wanted = {f'{NODE}/{name}' for name in ('describe', 'export', 'reload')}
+
+        def services():
+            try:
+                return set(dict(ros.node.get_service_names_and_types_by_node(
+                    'dynamics_node', '/')))
+            except Exception:  # noqa: B902 - rclpy's NodeNameNonExistentError: not seen yet
+                return set()
+
+        wait_until(lambda: wanted <= services(), 30.0, f'{wanted} on the node')
+        assert not [n for n in ros.node.get_node_names() if n.endswith('_worker')]
+        response = ros.call(Trigger, f'{NODE}/export', timeout=120.0)
+        assert response.success and '"M"' in response.message, response.message[:300]
+    finally:
+        _assert_quiet(process, process.stop(signal.SIGINT))

@@ -51,16 +51,21 @@ Conventions (also in the README):
   order, under the last efforts) and the reference at the stamp plus that time, which
   compensates the zero-order hold of a sampled loop; the terms are those of the measured
   state.
-* ``~/reload`` and ``~/export`` are served by a helper node ``<name>_worker`` in its own
-  thread (so that deriving or printing never blocks the joint-state callback); the new
-  model is swapped in on the main executor thread (by its 20 Hz timer).
+* Start-up and ``~/reload`` build a model that is not in the cache in a child process
+  (:mod:`serialdyn_ros.ros.model_builder`): ``max_coordinates`` is checked first, every
+  stage is logged with its time, SIGINT/SIGTERM stop it at once (exit code 0) and
+  ``startup_timeout``/``reload_timeout`` bound it.  ``~/reload``, ``~/export`` and the
+  robot description topic are the node's own entities served by second executor threads
+  (:class:`serialdyn_ros.ros.service_thread.CallbackGroupThread`), so a reload never
+  blocks the joint-state callback: the running model serves at full rate until the new one
+  is swapped in on the main executor thread (by its 20 Hz timer).
 * ``large_arm``/``small_arm`` may hold URDF XML instead of YAML (told apart by content);
   the ``<arm>_root_link``/``<arm>_tip_link`` parameters give the chain's ends (see
   :func:`serialdyn_ros.ros.common.load_description`).
 * With ``small_arm_from_topic`` the small arm comes from URDF messages on that topic
   (``std_msgs/String``, reliable and transient local, as robot_state_publisher's
-  ``robot_description``), received by the worker node: each new description is derived
-  there and swapped in like a reload, an identical one is ignored and a bad one is logged
+  ``robot_description``), received in the model thread: each new description is built
+  as for a reload and swapped in like one, an identical one is ignored and a bad one is logged
   and refused (the running model stays).  Until the first one arrives there is no model:
   nothing is published but ``/diagnostics`` ("waiting for <topic>"), the services answer
   with ``success = false`` and a throttled log line repeats the wait.
@@ -83,14 +88,16 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from serialdyn_ros.core.build_worker import BuildError
 from serialdyn_ros.core.control import TERM_LIMIT
 from serialdyn_ros.core.description import DescriptionError, System
 from serialdyn_ros.core.joint_state import IGNORED, INVALID, READY, STATE_LIMIT
-from serialdyn_ros.core.pipeline import build_model
 from serialdyn_ros.ros.common import (
-    CHAIN_END_PARAMETERS, events_executor_available, load_description, run_node, usage_text)
+    CHAIN_END_PARAMETERS, events_executor_available, load_description, run_node,
+    stop_requested, usage_text)
 from serialdyn_ros.ros.diagnostics import Diagnostics, NodeStatus
 from serialdyn_ros.ros.dynamics_services import DynamicsServices, QueryContext
+from serialdyn_ros.ros.model_builder import build_model_logged, LimitError
 from serialdyn_ros.ros.model_service import ModelService
 from serialdyn_ros.ros.modes_service import ModesContext, ModesService
 from serialdyn_ros.ros.node_parameters import NodeParameters
@@ -122,6 +129,7 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         self._status = NodeStatus()
         self._diagnostics = Diagnostics(self.get_name(), self._status)
         self._bypass_parameter_checks = False
+        self._closing = False
         self._pending: Optional[Dict[str, Any]] = None
         self._declare_parameters()
         self.executor_kind = self._check_executor(self.get_parameter('executor').value)
@@ -133,7 +141,7 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         # None until the first description arrives on the topic (then always a model)
         self._rt: Optional[Runtime] = None
         if not self._topic:
-            runtime = self._build_runtime()
+            runtime = self._build_runtime(what='start-up')
             reason = self._install_parameters(runtime, None)
             if reason:
                 raise StartupError(reason)
@@ -201,12 +209,16 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         return kind
 
     # -- model --------------------------------------------------------------------------
-    def _build_runtime(self, small_arm: Optional[str] = None) -> Runtime:
+    def _build_runtime(self, small_arm: Optional[str] = None,
+                       what: str = 'reload') -> Runtime:
         """
-        Load the description parameters and derive (or load) the model.
+        Load the description parameters and load (cache hit) or build the model.
 
         ``small_arm`` (URDF text from the topic) replaces the ``small_arm`` parameter; with
-        ``small_arm_from_topic`` it defaults to the installed description.
+        ``small_arm_from_topic`` it defaults to the installed description.  A build runs in
+        a child process (:mod:`serialdyn_ros.ros.model_builder`): ``max_coordinates`` is
+        checked first, the stages are logged, a shutdown stops it at once and
+        ``startup_timeout`` (``what`` = 'start-up') or ``reload_timeout`` bounds it.
         """
         start = time.monotonic()
         if small_arm is None:
@@ -214,9 +226,23 @@ class DynamicsNode(NodeParameters, ModelService, Node):
                          else self.get_parameter('small_arm').value)
         cache_dir = self.get_parameter('cache_dir').value
         doc, system = self._load_description(small_arm, CHAIN_END_PARAMETERS)
-        model, report = build_model(system, cache_dir=cache_dir or None)
+        settings = self._settings
+        timeout, parameter = ((settings.startup_timeout, 'startup_timeout')
+                              if what == 'start-up'
+                              else (settings.reload_timeout, 'reload_timeout'))
+        try:
+            model, report = build_model_logged(
+                doc, system, cache_dir=cache_dir, logger=self.get_logger(),
+                max_coordinates=settings.max_coordinates, timeout=timeout,
+                timeout_parameter=parameter, what=what, should_stop=self._stopping)
+        except (LimitError, BuildError) as error:
+            raise StartupError(str(error)) from None
         return Runtime(doc, system, model, report, self._settings.command_joints,
                        time.monotonic() - start, cache_dir)
+
+    def _stopping(self) -> bool:
+        """Return whether the node is being stopped (a build in progress then ends)."""
+        return self._closing or stop_requested() or not self.context.ok()
 
     def _create_interfaces(self) -> None:
         depth = int(self.get_parameter('qos_depth').value)
@@ -283,7 +309,8 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         return ModesContext(rt.model, rt.state.q.copy(), rt.ready, rt.system.name)
 
     def destroy_node(self) -> None:
-        """Stop the worker and query threads and the worker node, then destroy this node."""
+        """Stop a build in progress, the query, reference and model threads, then destroy."""
+        self._closing = True
         for name in ('_query_thread', '_reference_thread'):
             thread = getattr(self, name, None)
             if thread is not None:

@@ -3,11 +3,12 @@ Serve ``dynamics_node``'s model services and swap models: ``~/reload``, ``~/expo
 ``~/describe`` and the small arm from a topic.
 
 :class:`ModelService` is mixed into :class:`serialdyn_ros.ros.dynamics_node.DynamicsNode`.
-``~/reload``, ``~/export`` and the description topic are served by a helper node
-``<name>_worker`` spun in its own thread, so that deriving or printing never blocks the
-joint-state callback; a derived :class:`~serialdyn_ros.ros.runtime.Runtime` is handed to
-the executor thread (:meth:`ModelService.swap_callback`, run by the node's 20 Hz timer)
-and installed there.  The node provides ``_rt``, ``_status``, ``_settings``, ``_topic``,
+``~/reload``, ``~/export`` and the description topic are entities of the node served by
+threads of their own (:class:`~serialdyn_ros.ros.service_thread.CallbackGroupThread`), and
+a model that is not in the cache is built in a child process, so that deriving or printing
+never blocks the joint-state callback; a built :class:`~serialdyn_ros.ros.runtime.Runtime`
+is handed to the executor thread (:meth:`ModelService.swap_callback`, run by the node's
+20 Hz timer) and installed there.  The node provides ``_rt``, ``_status``, ``_settings``, ``_topic``,
 ``_description``, ``_build_runtime()``, ``_install_parameters(new, old)`` (the
 ``values.*`` of the new model), ``_configure_law(rt)``, ``_publish_coordinates()`` and
 ``_ready_message(rt)``.
@@ -22,8 +23,6 @@ import threading
 import time
 from typing import Any, Dict, Optional, Sequence, Tuple
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -34,6 +33,7 @@ from serialdyn_ros.core.pipeline import symbolic_model
 from serialdyn_ros.core.urdf import is_urdf_text
 from serialdyn_ros.ros.diagnostics import text
 from serialdyn_ros.ros.runtime import Runtime, StartupError
+from serialdyn_ros.ros.service_thread import CallbackGroupThread
 
 SWAP_TIMEOUT = 30.0
 
@@ -57,43 +57,34 @@ class ModelService:
         self._swaps: 'queue.Queue[Swap]' = queue.Queue()
 
     def _start_worker(self) -> None:
-        """Serve ~/reload and ~/export from a helper node spun in its own thread."""
-        self._worker = rclpy.create_node(
-            f'{self.get_name()}_worker', namespace=self.get_namespace(),
-            context=self.context, use_global_arguments=False,
-            start_parameter_services=False, enable_rosout=False)
-        self._worker.create_service(Trigger, self.resolve_service_name('~/reload'),
-                                    self.reload_callback)
-        self._worker.create_service(Trigger, self.resolve_service_name('~/export'),
-                                    self.export_callback)
+        """
+        Serve ~/reload, the description topic and ~/export from threads of their own.
+
+        The services and the subscription are the node's own (``ros2 node info`` lists
+        them), served by :class:`CallbackGroupThread` executors: ``serialdyn-model``
+        (reloads and descriptions, one at a time) and ``serialdyn-export`` (so an export
+        does not wait behind a reload).
+        """
+        self._model_thread = CallbackGroupThread(self, 'serialdyn-model')
+        self._model_thread.create_service(Trigger, '~/reload', self.reload_callback)
         if self._topic:
             latched = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                                  reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            self._worker.create_subscription(String, self._topic, self.description_callback,
-                                             latched)
-        self._worker_executor = SingleThreadedExecutor(context=self.context)
-        self._worker_executor.add_node(self._worker)
-        self._worker_thread = threading.Thread(target=self._spin_worker,
-                                               name='serialdyn-worker', daemon=True)
-        self._worker_thread.start()
-
-    def _spin_worker(self) -> None:
-        try:
-            self._worker_executor.spin()
-        except (ExternalShutdownException, KeyboardInterrupt):
-            pass
-        except Exception as error:  # noqa: B902 - keep the main node alive, report
-            self.get_logger().error(f'worker thread stopped: {error}')
+            self._model_thread.create_subscription(String, self._topic,
+                                                   self.description_callback, latched)
+        self._export_thread = CallbackGroupThread(self, 'serialdyn-export')
+        self._export_thread.create_service(Trigger, '~/export', self.export_callback)
+        self._model_thread.start()
+        self._export_thread.start()
 
     def _stop_worker(self) -> None:
-        """Stop the worker thread and node."""
-        executor = getattr(self, '_worker_executor', None)
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-            self._worker_thread.join(timeout=2.0)
-            self._worker.destroy_node()
-            self._worker_executor = None
+        """Stop the model and export threads (a build in progress ends: see _stopping)."""
+        for name in ('_model_thread', '_export_thread'):
+            thread = getattr(self, name, None)
+            if thread is not None:
+                thread.stop()
+                setattr(self, name, None)
 
     # -- services -----------------------------------------------------------------------
     def describe_document(self) -> Dict[str, Any]:
@@ -159,7 +150,7 @@ class ModelService:
 
     def export_callback(self, request: Trigger.Request,
                         response: Trigger.Response) -> Trigger.Response:
-        """Return the closed-form terms as JSON (worker thread; cached per model)."""
+        """Return the closed-form terms as JSON (export thread; cached per model)."""
         rt = self._rt
         if rt is None:
             return self._no_model(response)
@@ -178,7 +169,7 @@ class ModelService:
 
     def reload_callback(self, request: Trigger.Request,
                         response: Trigger.Response) -> Trigger.Response:
-        """Re-read the description and re-derive in the worker thread; swap on success."""
+        """Re-read the description and build in a child process (model thread); swap it in."""
         if self._rt is None:
             return self._no_model(response)
         try:
@@ -189,7 +180,7 @@ class ModelService:
         return response
 
     def description_callback(self, msg: String) -> None:
-        """Derive the small arm of a new URDF from the topic (worker thread); swap it in."""
+        """Build the small arm of a new URDF from the topic (model thread); swap it in."""
         urdf = msg.data
         if urdf == self._description:
             self.get_logger().info(f'ignored an unchanged robot description on {self._topic}')
@@ -197,7 +188,7 @@ class ModelService:
         try:
             if not is_urdf_text(urdf):
                 raise StartupError('not URDF XML (it must start with "<")')
-            runtime = self._build_runtime(small_arm=urdf)
+            runtime = self._build_runtime(small_arm=urdf, what='robot description')
         except Exception as error:  # noqa: B902 - any failure keeps the old model
             self._note_failure(error, f'refused the robot description on {self._topic}')
             return
@@ -238,7 +229,7 @@ class ModelService:
         return response
 
     def swap_callback(self) -> None:
-        """Install the runtimes derived by the worker (executor thread)."""
+        """Install the runtimes built in the model thread (executor thread)."""
         while True:
             try:
                 job = self._swaps.get_nowait()

@@ -29,6 +29,8 @@ from serialdyn_ros.core.value_checks import (
     check_gravity, check_number, ValueCheckError, VALUE_LIMIT)
 from serialdyn_ros.ros.common import (
     CHAIN_END_PARAMETERS, default_cache_dir, default_system_file, EXECUTORS)
+from serialdyn_ros.ros.model_builder import (
+    DEFAULT_MAX_COORDINATES, DEFAULT_RELOAD_TIMEOUT, DEFAULT_STARTUP_TIMEOUT)
 
 VALUE_PREFIX = 'values.'
 DEFAULT_KP = 100.0
@@ -309,6 +311,21 @@ def node_parameters() -> Tuple[ParameterSpec, ...]:
         _spec('diagnostics_period', Type.DOUBLE, 1.0,
               'Seconds between /diagnostics messages. Read-only.', read_only=True,
               floating_point_range=(0.05, 60.0)),
+        _spec('max_coordinates', Type.INTEGER, DEFAULT_MAX_COORDINATES,
+              'Largest system (coordinates: joints and modal) the node derives; a larger '
+              'one is refused before deriving, at start-up and on ~/reload (deriving and '
+              'compiling grow steeply with the size); 0 = no limit. Applies to the next '
+              'build.', integer_range=(0, 100000), check=int, setting='max_coordinates'),
+        _spec('startup_timeout', Type.DOUBLE, DEFAULT_STARTUP_TIMEOUT,
+              'Seconds the start-up may spend building the model (in a child process) '
+              'before it is stopped and the node exits 1; 0 = no limit. Read-only.',
+              read_only=True, check=_non_negative('startup_timeout'),
+              setting='startup_timeout'),
+        _spec('reload_timeout', Type.DOUBLE, DEFAULT_RELOAD_TIMEOUT,
+              'Seconds a ~/reload (or a robot description from the topic) may spend '
+              'building the new model (in a child process, while the running model keeps '
+              'serving) before it is stopped and the old model kept; 0 = no limit.',
+              check=_non_negative('reload_timeout'), setting='reload_timeout'),
         _spec('max_trajectory_points', Type.INTEGER, DEFAULT_MAX_TRAJECTORY_POINTS,
               'Most points of one trajectory: a ~/reference message or an '
               '~/inverse_dynamics request (a longer one is refused).',
@@ -337,6 +354,9 @@ class Settings:
     export_terms: Tuple[str, ...] = EXPORT_TERMS
     command_joints: List[str] = field(default_factory=list)
     max_trajectory_points: int = DEFAULT_MAX_TRAJECTORY_POINTS
+    max_coordinates: int = DEFAULT_MAX_COORDINATES
+    startup_timeout: float = DEFAULT_STARTUP_TIMEOUT
+    reload_timeout: float = DEFAULT_RELOAD_TIMEOUT
 
 
 class ParameterTable:
