@@ -51,7 +51,7 @@ import symengine as se
 
 from .clamped_mass import tip_loads
 from .description import FlexibleLink, System
-from .expressions import evaluate
+from .expressions import as_expression, evaluate
 from .modes import beam_constants
 
 
@@ -65,13 +65,13 @@ def damping_expressions(system: System, coordinates: Sequence[str]) -> se.DenseM
         for joint in arm.joints:
             if not joint.is_fixed and joint.name in index:
                 i = index[joint.name]
-                D[i, i] = se.sympify(joint.viscous_friction)
+                D[i, i] = as_expression(joint.viscous_friction)
             link = joint.link
             if not isinstance(link, FlexibleLink):
                 continue
             consts = None
             for k, name in enumerate(link.mode_names):
-                zeta = se.sympify(link.damping_ratio[k]) if k < len(link.damping_ratio) \
+                zeta = as_expression(link.damping_ratio[k]) if k < len(link.damping_ratio) \
                     else se.Integer(0)
                 if zeta == 0 or name not in index:
                     continue

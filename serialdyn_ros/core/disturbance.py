@@ -37,7 +37,7 @@ import symengine as se
 
 from .clamped_mass import tip_loads
 from .description import System
-from .expressions import symbol
+from .expressions import as_expression, symbol
 from .pipeline import arm_model
 
 
@@ -51,7 +51,7 @@ class TipWrench:
         self.coordinates = tuple(coordinates)
         self._columns = np.array([self.coordinates.index(c) for c in arm.coordinates])
         subs = {symbol(k): se.RealDouble(float(v)) for k, v in values.items()}
-        constants = {s: se.sympify(v).subs(subs) for s, v in arm.constants.items()}
+        constants = {s: as_expression(v).subs(subs) for s, v in arm.constants.items()}
         T = arm.mount.subs(constants).subs(subs)
         p = [T[i, 3] for i in range(3)]
         R = [[T[i, j] for j in range(3)] for i in range(3)]
