@@ -6,7 +6,10 @@ The plant :math:`M \ddot q + C \dot q + K q + G = B \tau` is integrated with RK4
 received efforts (held constant between commands), and the state is published on
 ``joint_states`` at ``rate`` Hz: every coordinate (joints and, with ``publish_modes``, the
 modal coordinates) with position, velocity and effort (the applied effort; 0 for modal
-coordinates).
+coordinates).  ``noise`` adds white Gaussian noise of that standard deviation to the
+published positions only (seeded by ``noise_seed``; the plant's state is exact), and
+``values.<name>`` are the plant's own parameter values: a plant with a heavier payload than
+the controller's model is ``-p values.m6:=3.75``.
 
 Two timing modes:
 
@@ -133,6 +136,10 @@ class SimNode(Node):
             'length.'))
         self.declare_parameter('max_speed', 1000.0, desc(
             'Stop (exit 1) when a velocity exceeds this (rad/s, m/s, modal rates).'))
+        self.declare_parameter('noise', 0.0, desc(
+            'Standard deviation of white Gaussian noise added to the published positions '
+            '(rad, m, modal units; 0 = none); the plant itself is not disturbed.'))
+        self.declare_parameter('noise_seed', 0, desc('Seed of the position noise.'))
         doc, system = load_description(self.get_parameter('system_file').value,
                                        self.get_parameter('large_arm').value,
                                        self.get_parameter('small_arm').value)
@@ -164,6 +171,10 @@ class SimNode(Node):
         self._bound = StateBound(system, model.coordinates, values,
                                  float(self.get_parameter('max_deflection').value),
                                  float(self.get_parameter('max_speed').value))
+        self._noise = float(self.get_parameter('noise').value)
+        if not (np.isfinite(self._noise) and self._noise >= 0.0):
+            raise ValueError(f'noise must be a finite number >= 0, got {self._noise}')
+        self._noise_rng = np.random.default_rng(int(self.get_parameter('noise_seed').value))
         self._disturbance_duration = float(self.get_parameter('disturbance_duration').value)
         if not self._disturbance_duration > 0.0:
             raise ValueError('disturbance_duration must be positive')
@@ -368,7 +379,10 @@ class SimNode(Node):
         msg = self._msg
         nanos = int(round(stamp * 1e9))
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(nanos, 1_000_000_000)
-        msg.position = array.array('d', plant.q[idx].tobytes())
+        position = plant.q[idx]
+        if self._noise:
+            position = position + self._noise * self._noise_rng.standard_normal(idx.size)
+        msg.position = array.array('d', position.tobytes())
         msg.velocity = array.array('d', plant.qd[idx].tobytes())
         effort = self._effort_full
         effort[self._actuated_index] = self._tau
