@@ -42,6 +42,7 @@ setup(
             'sim_node = serialdyn_ros.ros.sim_node:main',
             'reference_node = serialdyn_ros.ros.reference_node:main',
             'demo = serialdyn_ros.ros.demo:main',
+            'payload_estimator = serialdyn_ros.ros.payload_estimator:main',
         ],
     },
 )
