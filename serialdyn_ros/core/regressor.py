@@ -48,6 +48,7 @@ import symengine as se
 
 from .backends import available_backends
 from .backends.lambdify import lambdify
+from .expressions import as_expression
 from .model import SystemModel
 from .model_info import parameter_symbols
 
@@ -227,9 +228,9 @@ class Regressor:
         qdd = [se.Symbol(f'qdd_{c}') for c in model.coordinates]
         # Beam constants and gravity that depend on a chosen symbol are substituted.
         substitutions = {c: v for c, v in model.constants.items()
-                         if se.sympify(v).free_symbols & chosen_set}
+                         if as_expression(v).free_symbols & chosen_set}
         gravity = dict(zip(model.gravity_symbols, model.gravity))
-        if any(se.sympify(v).free_symbols & chosen_set for v in gravity.values()):
+        if any(as_expression(v).free_symbols & chosen_set for v in gravity.values()):
             substitutions.update(gravity)
         C = model.coriolis()
         D = model.D
