@@ -102,7 +102,7 @@ from serialdyn_ros.ros.model_service import ModelService
 from serialdyn_ros.ros.modes_service import ModesContext, ModesService
 from serialdyn_ros.ros.node_parameters import NodeParameters
 from serialdyn_ros.ros.parameters import node_parameters, ParameterTable, Settings
-from serialdyn_ros.ros.reference import prepare_trajectory_message, TrajectoryError
+from serialdyn_ros.ros.reference import add_trajectory_message, TrajectoryError
 from serialdyn_ros.ros.runtime import Runtime, StartupError
 from serialdyn_ros.ros.service_thread import CallbackGroupThread
 
@@ -272,12 +272,12 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         self.create_subscription(JointState, 'joint_states', self.joint_states_callback,
                                  sensor, event_callbacks=SubscriptionEventCallbacks(
                                      use_default_callbacks=False))
-        # ~/reference is converted in its own thread (a long trajectory never holds up
-        # joint_states); the state path only installs the converted arrays.
-        self._reference_thread = CallbackGroupThread(self, 'serialdyn-reference')
-        self._reference_thread.create_subscription(JointTrajectory, '~/reference',
-                                                   self.reference_callback, reliable)
-        self._reference_thread.start()
+        # ~/reference on the executor thread: converted in a second thread, the first
+        # windows arrived late under GIL contention (the demo's start-up transient grew);
+        # max_trajectory_points bounds the time a conversion takes here instead.
+        self.create_subscription(JointTrajectory, '~/reference', self.reference_callback,
+                                 reliable, event_callbacks=SubscriptionEventCallbacks(
+                                     use_default_callbacks=False))
         self.create_service(Trigger, '~/describe', self.describe_callback)
         self._diagnostics_period = float(self.get_parameter('diagnostics_period').value)
         self._next_diagnostics = time.monotonic() + self._diagnostics_period
@@ -311,7 +311,7 @@ class DynamicsNode(NodeParameters, ModelService, Node):
     def destroy_node(self) -> None:
         """Stop a build in progress, the query, reference and model threads, then destroy."""
         self._closing = True
-        for name in ('_query_thread', '_reference_thread'):
+        for name in ('_query_thread',):
             thread = getattr(self, name, None)
             if thread is not None:
                 thread.stop()
@@ -350,8 +350,6 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         timeout = self._settings.state_timeout
         if timeout > 0.0 and now - state.oldest_required() > timeout:
             return
-        if rt.incoming_references:
-            rt.install_references()
         try:
             self._update(rt, msg, start)
         except Exception as error:  # noqa: B902 - never crash on input; report instead
@@ -438,13 +436,13 @@ class DynamicsNode(NodeParameters, ModelService, Node):
 
     # -- reference ----------------------------------------------------------------------
     def reference_callback(self, msg: JointTrajectory) -> None:
-        """Convert a desired trajectory (or setpoint) by name (reference thread)."""
+        """Accept a desired trajectory (or setpoint) for actuated joints, by name."""
         rt = self._rt
         try:
             if rt is None:
                 raise TrajectoryError(f'no model yet (waiting for {self._topic})')
-            rt.incoming_references.append(prepare_trajectory_message(
-                rt.reference, msg, self._now, self._settings.max_trajectory_points))
+            add_trajectory_message(rt.reference, msg, self._now,
+                                   self._settings.max_trajectory_points)
         except TrajectoryError as error:
             self._status.count('reference_rejected')
             self.get_logger().warning(f'rejected a reference: {error}',
@@ -458,8 +456,6 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         self._wanted_terms = [pub.get_subscription_count() > 0
                               for pub in self._term_publishers]
         self.swap_callback()
-        if self._rt is not None and self._rt.incoming_references:
-            self._rt.install_references()
         if self._rt is None:
             self.get_logger().warning(f'waiting for the robot description on {self._topic} '
                                       '(no outputs until it arrives)',

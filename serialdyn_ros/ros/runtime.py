@@ -12,7 +12,6 @@ the executor thread.
 from __future__ import annotations
 
 import array
-from collections import deque
 import threading
 import time
 from typing import Any, Dict, List, Sequence, Tuple
@@ -79,8 +78,6 @@ class Runtime:
                             else self.command_index)
         self.state = JointStateMerger(self.coordinates, self.actuated)
         self.reference = ReferenceTracker(self.actuated)
-        #: trajectories converted by the reference thread, installed on the state path
-        self.incoming_references: deque = deque()
         self.law = ComputedTorque(model, [0.0], [0.0], DEFAULT_MAX_CONDITION)
         # preallocated outputs
         n_large, n_small = len(self.large), len(self.small)
@@ -106,12 +103,6 @@ class Runtime:
         """Switch to ``model`` (the same system with other values or gravity)."""
         self.law.use_model(model)
         self.model = model
-
-    def install_references(self) -> None:
-        """Install the trajectories converted since (executor thread; cheap)."""
-        incoming = self.incoming_references
-        while incoming:
-            self.reference.install(incoming.popleft())
 
     @property
     def ready(self) -> bool:
