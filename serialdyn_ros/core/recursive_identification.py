@@ -97,7 +97,9 @@ class OnlineEstimator:
         start = self.base.values(regressor.parameter_values(numeric.values))
         self.rls = RecursiveLeastSquares(start, forgetting=forgetting, excitation=excitation)
         self.window, self.order = int(window), int(order)
-        savitzky_golay_weights(self.window, self.order, 0, 1.0)     # checks window, order
+        # Weights for a unit step (checks window and order); derivative d scales as 1/step**d.
+        self._smooth = savitzky_golay_weights(self.window, self.order, 0, 1.0)
+        self._rate = savitzky_golay_weights(self.window, self.order, 1, 1.0)
         self._samples: deque = deque(maxlen=self.window)
         self._B = numeric.input_matrix()
         self._columns = list(self.base.columns)
@@ -130,8 +132,7 @@ class OnlineEstimator:
             return None
         times = np.array([s[0] for s in self._samples])
         step = float(np.mean(np.diff(times)))
-        smooth = savitzky_golay_weights(self.window, self.order, 0, step)
-        rate = savitzky_golay_weights(self.window, self.order, 1, step)
+        smooth, rate = self._smooth, self._rate / step
         Q = np.array([s[1] for s in self._samples])
         QD = np.array([s[2] for s in self._samples])
         E = np.array([s[3] for s in self._samples])

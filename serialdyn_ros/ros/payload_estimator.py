@@ -45,6 +45,8 @@ from serialdyn_ros.core.regressor import Regressor
 from serialdyn_ros.ros.common import default_system_file, load_description, run_node, usage_text
 
 NODE_NAME = 'payload_estimator'
+#: Seconds after which an unanswered set_parameters call is abandoned (and tried again).
+CALL_TIMEOUT = 5.0
 USAGE = usage_text(NODE_NAME, (
     'Estimate chosen parameters (a payload: m6, L6c) from joint_states by recursive least '
     'squares; publish ~/estimate, ~/covariance and /diagnostics; with apply: true set them '
@@ -172,6 +174,9 @@ class PayloadEstimator(Node):
 
     def _apply(self, found) -> None:
         now = self.get_clock().now().nanoseconds * 1e-9
+        if self._pending is not None and now - self._last_apply > CALL_TIMEOUT:
+            self._pending.cancel()      # a lost answer does not block applying for ever
+            self._pending = None
         if self._pending is not None or now - self._last_apply < self._apply_period:
             return
         ready = {n: v for n, (v, s) in found.items()
@@ -187,6 +192,8 @@ class PayloadEstimator(Node):
         self._pending.add_done_callback(lambda future: self._applied_callback(future, ready))
 
     def _applied_callback(self, future, ready) -> None:
+        if future.cancelled():
+            return
         self._pending = None
         try:
             results = future.result().results
