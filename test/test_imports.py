@@ -6,6 +6,10 @@ The description front-end (``errors`` -> ``sources`` -> ``documents`` -> ``expre
 ``description``) has no import cycle, none of its modules is on any cycle of the package,
 none is longer than 500 lines, and the core imports no ROS module at module level
 (``ament_index_python`` only inside the function that resolves ``package://``).
+
+For the whole package (issue #12): no import cycle at all (an import inside a function is
+an edge too, so a cycle hidden behind a "defensive" import counts), no module over 600
+lines, and no ``object.__setattr__`` (the way to mutate a frozen dataclass).
 """
 
 import ast
@@ -101,3 +105,42 @@ def test_front_end_modules_are_short():
     for name in FRONT_END:
         lines = len((ROOT / 'core' / f'{name}.py').read_text().splitlines())
         assert lines <= 500, (name, lines)
+
+
+MAX_LINES = 600
+
+
+def _graph() -> Dict[str, Set[str]]:
+    modules = _modules()
+    return {name: {d for d in _imports(name, path, modules) if d in modules and d != name}
+            for name, path in modules.items()}
+
+
+def test_the_cycle_walk_finds_a_cycle():
+    assert _cycles({'a': {'b'}, 'b': {'c'}, 'c': {'a'}}) == [['a', 'b', 'c', 'a']]
+    assert _cycles({'a': {'b', 'c'}, 'b': {'c'}, 'c': set()}) == []
+
+
+def test_the_package_has_no_import_cycle():
+    assert not _cycles(_graph()), _cycles(_graph())
+
+
+def test_function_level_imports_are_edges():
+    graph = _graph()
+    # cli imports the cache module inside a function only
+    assert 'serialdyn_ros.core.cache' in graph['serialdyn_ros.cli']
+
+
+def test_no_module_is_over_600_lines():
+    long = {name: len(path.read_text().splitlines()) for name, path in _modules().items()}
+    assert not {k: v for k, v in long.items() if v > MAX_LINES}
+
+
+def test_no_frozen_object_is_mutated():
+    found = []
+    for name, path in _modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if (isinstance(node, ast.Attribute) and node.attr == '__setattr__'
+                    and isinstance(node.value, ast.Name) and node.value.id == 'object'):
+                found.append(f'{name}:{node.lineno}')
+    assert not found
