@@ -50,7 +50,6 @@ import argparse
 import json
 import os
 from pathlib import Path
-import signal
 import subprocess
 import sys
 import tempfile
@@ -74,6 +73,7 @@ from trajectory_msgs.msg import JointTrajectory
 from serialdyn_ros.core.description import DescriptionError
 from serialdyn_ros.ros.common import (
     config_path, CONFIGS, load_description, OneLineArgumentParser, time_to_seconds)
+from serialdyn_ros.ros.demo_processes import first_failure, start_process, stop_processes
 from serialdyn_ros.ros.demo_report import close_recording, summary
 from serialdyn_ros.ros.demo_vibration import (
     damping_arguments, DEFAULT_DIVERGED, diverged, DIVERGED_EXIT, IMPULSE_DURATION,
@@ -91,7 +91,6 @@ PRESETS: Dict[str, Dict[str, float]] = {
 }
 DEFAULT_PRESET = {'kp': 100.0, 'kd': 20.0, 'max_step': 5e-4}
 STARTUP_TIMEOUT = 120.0
-STOP_TIMEOUT = 10.0
 #: QoS of the recorded topics: the 1 kHz streams best effort with a deep queue (no
 #: acknowledgements that could slow the loop), the rest reliable, ~/coordinates latched.
 _STREAM = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
@@ -326,42 +325,6 @@ class Monitor(Node):
         return np.sqrt(self.sum_sq / max(self.count, 1))
 
 
-def _start(executable: Path, arguments: List[str], log_dir: Path, verbose: bool):
-    name = executable.name
-    if verbose:
-        out = None
-    else:
-        out = open(log_dir / f'{name}.log', 'w')
-    process = subprocess.Popen([str(executable)] + arguments, stdout=out,
-                               stderr=subprocess.STDOUT if out else None,
-                               env=dict(os.environ))
-    if out is not None:
-        out.close()
-    return process
-
-
-def _stop(processes: Dict[str, subprocess.Popen]) -> Dict[str, Optional[int]]:
-    for process in processes.values():
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-    deadline = time.monotonic() + STOP_TIMEOUT
-    codes = {}
-    for name, process in processes.items():
-        try:
-            codes[name] = process.wait(max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            process.kill()
-            codes[name] = process.wait()
-    return codes
-
-
-def _tail(path: Path, lines: int = 15) -> str:
-    try:
-        return '\n'.join(path.read_text(errors='replace').splitlines()[-lines:])
-    except OSError:
-        return ''
-
-
 def _unit(joint_type: str) -> tuple:
     return ('mm', 1e3) if joint_type == 'prismatic' else ('mrad', 1e3)
 
@@ -480,12 +443,11 @@ def run(args: argparse.Namespace) -> int:
             print(f'[demo] recording {len(recorder.topics)} topics to {args.mcap}',
                   flush=True)
         for name in ('dynamics_node', 'sim_node'):
-            processes[name] = _start(bindir / name, commands[name], log_dir, args.verbose)
+            processes[name] = start_process(bindir / name, commands[name], log_dir, args.verbose)
         code = _wait_commanding(monitor, executor, processes, log_dir)
         if code == 0:
-            processes['reference_node'] = _start(bindir / 'reference_node',
-                                                 commands['reference_node'], log_dir,
-                                                 args.verbose)
+            processes['reference_node'] = start_process(
+                bindir / 'reference_node', commands['reference_node'], log_dir, args.verbose)
             code = _monitor(args, monitor, executor, processes, joints, types, log_dir)
     except (KeyboardInterrupt, ExternalShutdownException):
         print('[demo] interrupted', flush=True)
@@ -496,7 +458,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if recorder is not None:
             code = close_recording(recorder, args.mcap) or code
-        codes = _stop(processes)
+        codes = stop_processes(processes)
         bad = {n: c for n, c in codes.items() if c not in (0, None)}
         if bad and code == 0:
             print(f'[demo] error: processes exited with {bad}; logs in {log_dir}',
@@ -506,14 +468,6 @@ def run(args: argparse.Namespace) -> int:
         monitor.destroy_node()
         rclpy.try_shutdown()
     return code
-
-
-def _failed(processes: Dict[str, subprocess.Popen], log_dir: Path) -> Optional[str]:
-    for name, process in processes.items():
-        if process.poll() is not None:
-            return (f'{name} exited with code {process.returncode}:\n'
-                    + _tail(log_dir / f'{name}.log'))
-    return None
 
 
 def _describe(monitor: Monitor, executor, timeout: float = 5.0) -> Optional[dict]:
@@ -534,7 +488,7 @@ def _wait_for(condition: Callable[[], bool], what: str, executor, processes, log
     deadline = time.monotonic() + STARTUP_TIMEOUT
     while True:
         executor.spin_once(timeout_sec=period)
-        failure = _failed(processes, log_dir)
+        failure = first_failure(processes, log_dir)
         if failure:
             print(f'[demo] error: {failure}', file=sys.stderr)
             return 1
@@ -587,7 +541,7 @@ def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir
                   f'({simulated:.1f} s simulated)', file=sys.stderr)
             break
         executor.spin_once(timeout_sec=max(0.0, min(next_print - now, 0.1)))
-        failure = _failed(processes, log_dir)
+        failure = first_failure(processes, log_dir)
         if failure:
             print(f'[demo] error: {failure}', file=sys.stderr)
             return 1
@@ -616,7 +570,7 @@ def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir
                         _describe)
                 return DIVERGED_EXIT
     return summary(args, monitor, executor, joints, units, time.monotonic() - start,
-                        _describe)
+                   _describe)
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
