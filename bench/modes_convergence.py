@@ -34,7 +34,7 @@ import mpmath
 if __package__ in (None, ''):
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from serialdyn_ros.cli import resolve_system  # noqa: E402
+from serialdyn_ros.cli_systems import resolve_system  # noqa: E402
 from serialdyn_ros.core import clamped_mass  # noqa: E402
 from serialdyn_ros.core.description import read_document, system_from_document  # noqa: E402
 from serialdyn_ros.core.natural_modes import natural_modes  # noqa: E402

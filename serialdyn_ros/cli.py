@@ -44,15 +44,15 @@ import os
 from pathlib import Path
 import platform
 import sys
-from typing import Dict, List, NoReturn, Optional, Sequence
+from typing import List, NoReturn, Optional, Sequence
 
 import numpy as np
 
 from .cli_arguments import (
-    checked_settings, CliError, join_number_lists, one_line, parse_numbers, print_warnings,
-    PROG, state_vector)
+    checked_settings, CliError, join_number_lists, one_line, parse_numbers, PROG,
+    state_vector)
+from .cli_systems import load
 
-PACKAGE = 'serialdyn_ros'
 DEFAULT_REPEAT = 3
 
 
@@ -67,69 +67,6 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         """Raise instead of printing the usage and exiting."""
         raise CliError(message)
-
-
-# -- systems ------------------------------------------------------------------------------
-
-def config_dirs() -> List[Path]:
-    """Return where embedded configurations are looked up, in order."""
-    dirs = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        dirs.append(Path(get_package_share_directory(PACKAGE)) / 'config')
-    except Exception:  # noqa: B902 - not installed, no ament index: use the source tree
-        pass
-    dirs.append(Path(__file__).resolve().parent.parent / 'config')
-    return [d for d in dirs if d.is_dir()]
-
-
-def embedded_configs() -> Dict[str, Path]:
-    """Return the embedded configuration names and their files (first found wins)."""
-    found: Dict[str, Path] = {}
-    for directory in config_dirs():
-        for path in sorted(directory.glob('*.yaml')):
-            if not path.name.endswith('.params.yaml'):  # ROS parameter files, not systems
-                found.setdefault(path.stem, path)
-    return found
-
-
-def resolve_system(spec: str) -> Path:
-    """
-    Return the YAML file of ``spec``: a path, a URI, or the name of an embedded config.
-
-    Paths and URIs (``package://``, ``file://``) follow the package's one resolver,
-    :func:`~serialdyn_ros.core.sources.resolve_path`.
-    """
-    from .core.sources import resolve_path
-    if '://' in spec:
-        return Path(resolve_path(spec, path='SYSTEM'))
-    path = Path(spec)
-    if path.exists():
-        return path
-    configs = embedded_configs()
-    if spec in configs:
-        return configs[spec]
-    if os.sep in spec or (os.altsep and os.altsep in spec) or path.suffix:
-        raise CliError(f'cannot read {spec!r}: no such file')
-    names = ', '.join(sorted(configs)) or 'none found'
-    raise CliError(f'cannot read {spec!r}: no such file, and not an embedded config '
-                   f'({names})')
-
-
-def load(spec: str, settings: Optional[Sequence[Sequence[str]]] = None):
-    """
-    Load and validate the system ``spec`` (file or embedded name).
-
-    Its warnings go to stderr, unless ``settings`` (``--set``) are given: then
-    :func:`checked_settings` prints those at the values set.
-    """
-    from .core.description import read_document, system_from_document
-    path = resolve_system(spec)
-    document = read_document(path)
-    system = system_from_document(document, source=str(path))
-    if not settings:
-        print_warnings(system.warnings)
-    return system
 
 
 def _finite(document: object, where: str = 'result') -> None:

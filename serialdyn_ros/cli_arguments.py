@@ -122,7 +122,7 @@ def checked_settings(items: Optional[Sequence[Sequence[str]]], system) -> Dict[s
     The checks are the loader's (:meth:`~serialdyn_ros.core.schema.System.with_values`):
     a value that makes a mass negative or an inertia not positive semi-definite is
     refused naming the field.  With ``items``, the warnings at these values are printed
-    (:func:`serialdyn_ros.cli.load` prints the others).
+    (:func:`serialdyn_ros.cli_systems.load` prints the others).
     """
     from .core.description import DescriptionError
     overrides = parse_settings(items, system.parameters)

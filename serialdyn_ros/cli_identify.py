@@ -37,7 +37,7 @@ def add_parser(commands) -> None:
 
 def command_identify(args: argparse.Namespace) -> int:
     """Identify the parameters and print the estimate."""
-    from .cli import load
+    from .cli_systems import load
     from .core.evaluate import compile_model
     from .core.identification import IdentificationError, read_and_identify
     from .core.pipeline import symbolic_model

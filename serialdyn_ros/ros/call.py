@@ -28,7 +28,7 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 import yaml
 
-from serialdyn_ros.cli import CliError, parse_numbers
+from serialdyn_ros.cli_arguments import CliError, parse_numbers
 
 DEFAULT_NODE = '/dynamics_node'
 DEFAULT_TIMEOUT = 10.0
