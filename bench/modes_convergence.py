@@ -1,4 +1,4 @@
-"""
+r"""
 Print the convergence of the macro arm's first natural frequencies with the number of modes.
 
     python -m bench.modes_convergence [--modes 6] [--first 1]

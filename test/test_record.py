@@ -245,7 +245,7 @@ def test_demo_mcap_without_the_library_fails_at_start(monkeypatch, capsys, tmp_p
     with pytest.raises(record.RecordingUnavailable, match=r'serialdyn_ros\[record\]'):
         record.require_mcap()
     started = []
-    monkeypatch.setattr(demo, '_start', lambda *a, **k: started.append(a))
+    monkeypatch.setattr(demo, 'start_process', lambda *a, **k: started.append(a))
     path = tmp_path / 'run.mcap'
     code = demo.main(['--duration', '1', '--mcap', str(path)])
     err = capsys.readouterr().err
