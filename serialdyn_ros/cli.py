@@ -88,15 +88,21 @@ def _matrix(value: np.ndarray) -> List:
 
 # -- commands ----------------------------------------------------------------------------
 
-def command_eval(args: argparse.Namespace) -> int:
-    """Evaluate every term at one state and print one JSON object."""
-    from .core.backends import available_backends
-    from .core.pipeline import build_model
+def _system_settings_gravity(args: argparse.Namespace):
+    """Return the system, its checked ``--set`` overrides and the ``--gravity`` override."""
     system = load(args.system, args.set)
     overrides = checked_settings(args.set, system)
     gravity = parse_numbers(args.gravity, '--gravity')
     if gravity is not None and len(gravity) != 3:
         raise CliError(f'--gravity: expected 3 values (gx gy gz), got {len(gravity)}')
+    return system, overrides, gravity
+
+
+def command_eval(args: argparse.Namespace) -> int:
+    """Evaluate every term at one state and print one JSON object."""
+    from .core.backends import available_backends
+    from .core.pipeline import build_model
+    system, overrides, gravity = _system_settings_gravity(args)
     coordinates = system.coordinate_names
     q = state_vector(args.q, '--q', coordinates)
     qd = state_vector(args.qd, '--qd', coordinates)
@@ -149,11 +155,7 @@ def command_modes(args: argparse.Namespace) -> int:
     """Print the natural frequencies and mode shapes at a configuration."""
     from .core.natural_modes import natural_modes
     from .core.pipeline import build_model
-    system = load(args.system, args.set)
-    overrides = checked_settings(args.set, system)
-    gravity = parse_numbers(args.gravity, '--gravity')
-    if gravity is not None and len(gravity) != 3:
-        raise CliError(f'--gravity: expected 3 values (gx gy gz), got {len(gravity)}')
+    system, overrides, gravity = _system_settings_gravity(args)
     q = state_vector(args.q, '--q', system.coordinate_names)
     hold = [name.strip() for group in args.hold or () for word in group
             for name in word.split(',') if name.strip()]

@@ -98,7 +98,8 @@ def is_hex(text: Any, length: int = 64) -> bool:
             and all(c in '0123456789abcdef' for c in text))
 
 
-def _pid_alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Return whether a process ``pid`` exists (one of another user's counts as alive)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -139,7 +140,7 @@ def remove_leftovers(cache_dir: str) -> List[str]:
         elif int(pid_text) == os.getpid():
             stale = False
         else:
-            stale = not _pid_alive(int(pid_text)) or age > LEFTOVER_AGE
+            stale = not process_alive(int(pid_text)) or age > LEFTOVER_AGE
         if stale:
             shutil.rmtree(path, ignore_errors=True)
             if not os.path.lexists(path):

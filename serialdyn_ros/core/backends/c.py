@@ -36,6 +36,7 @@ import weakref
 import numpy as np
 
 from .. import codegen, compiler
+from ..cache_files import process_alive
 from ..model_info import ModelInfo
 from ..terms import BatchTerms, Data, new_batch_terms, pointer
 
@@ -44,16 +45,6 @@ PRIVATE_PREFIX = 'serialdyn-'
 _private_lock = threading.Lock()
 _private_dir: Optional[str] = None
 _private_pid: Optional[int] = None
-
-
-def _process_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def remove_stale_private_dirs(root: Optional[str] = None) -> int:
@@ -81,7 +72,7 @@ def remove_stale_private_dirs(root: Optional[str] = None) -> int:
         except OSError:
             continue
         if (not stat.S_ISDIR(st.st_mode) or st.st_uid != os.geteuid()
-                or _process_alive(int(pid_text))):
+                or process_alive(int(pid_text))):
             continue
         shutil.rmtree(path, ignore_errors=True)
         removed += not os.path.lexists(path)
