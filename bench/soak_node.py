@@ -122,8 +122,12 @@ def soak(executable: str, env: Dict[str, str], work: Path, duration: float = 30.
     system_file = system_file or str(common.CONFIG / 'mobile_manipulator.yaml')
     cache_dir = work / 'cache'
     model = build_model(load_system(system_file), cache_dir=str(cache_dir)).model
+    # state_timeout beyond the 0.5 s in which the last outputs are counted after the stream
+    # stops: the stale-state zero command is stamped with the node's clock, not with a sent
+    # stamp, and landing inside that window it counted as an unknown stamp (1 in 15,007, in
+    # one run of three).
     params = {'system_file': system_file, 'cache_dir': str(cache_dir),
-              'qos_depth': 100, 'state_timeout': 0.5}
+              'qos_depth': 100, 'state_timeout': 5.0}
     params_file = work / 'soak.params.yaml'
     params_file.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
     log = open(work / 'soak_node.log', 'w')
