@@ -114,7 +114,7 @@ def command_eval(args: argparse.Namespace) -> int:
         backend = next((b for b in available_backends() if b != 'c'), 'auto')
     try:
         model, report = build_model(system, method=args.method, cache_dir=cache_dir,
-                                    backend=backend)
+                                    backend=backend, route=args.route)
     except (ValueError, OSError, RuntimeError) as error:
         raise CliError(f'cannot build the numeric model (backend {backend}): {error}') \
             from None
@@ -131,6 +131,7 @@ def command_eval(args: argparse.Namespace) -> int:
         'method': args.method,
         'backend': model.backend,
         'cache': report.cache_status,
+        'route': report.route, 'route_note': report.route_note,
         'coordinates': list(model.coordinates),
         'actuated': list(model.actuated),
         'q': _matrix(q), 'qd': _matrix(qd), 'qdd': _matrix(qdd),
@@ -419,6 +420,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--backend', choices=('auto', 'c', 'llvm', 'lambda'), default='auto',
                    help='numeric backend (default auto: compiled C when the cache is used, '
                         'else the fastest JIT)')
+    p.add_argument('--route', choices=('expanded', 'composed', 'auto'), default='expanded',
+                   help='evaluation route (c backend): the closed form of the whole chain '
+                        '(default), each arm\'s own kernel with the coupling assembled at '
+                        'evaluation time, or auto (both built, the faster kept)')
     p.add_argument('--cache-dir', default=cache_default,
                    help='model cache directory (default $SERIALDYN_CACHE_DIR, else the '
                         'user cache directory)')

@@ -72,7 +72,8 @@ _CORE_DIR = os.path.dirname(os.path.abspath(__file__))
 # part of the key through its canonical form).
 CODE_FILES = ('arm.py', 'compose.py', 'direct.py', 'kinematics.py', 'modes.py', 'model.py',
               'symbolic.py', 'expressions.py', 'codegen.py', 'c_runtime.py', 'compiler.py',
-              'model_info.py', os.path.join('backends', 'c.py'))
+              'model_info.py', os.path.join('backends', 'c.py'), 'compose_numeric.py',
+              'staged.py', os.path.join('backends', 'composed.py'))
 
 
 def default_cache_dir() -> str:

@@ -86,6 +86,7 @@ from .direct import derive_direct
 from .evaluate import NumericModel
 from .model import SystemModel
 from .model_info import info_mismatch, ModelInfo
+from .route_choice import build_route, check_route, route_refusal
 
 METHODS = ('composed', 'direct')
 STAGES = ('load', 'derive', 'generate', 'compile', 'store')
@@ -103,6 +104,8 @@ class BuildReport:
     optimisation: str = ''
     target_flags: Tuple[str, ...] = ()
     cache_key: str = ''
+    route: str = 'expanded'
+    route_note: str = ''
 
     @property
     def derivation_seconds(self) -> float:
@@ -120,7 +123,8 @@ class BuildReport:
                 'backend': self.backend, 'method': self.method,
                 'seconds': {k: float(v) for k, v in self.seconds.items()},
                 'optimisation': self.optimisation, 'target_flags': list(self.target_flags),
-                'cache_key': self.cache_key}
+                'cache_key': self.cache_key, 'route': self.route,
+                'route_note': self.route_note}
 
 
 class BuiltModel(NamedTuple):
@@ -182,12 +186,19 @@ def symbolic_model(system: System, method: str = 'composed') -> SystemModel:
 
 
 def _report(status: str, note: str, backend: str, method: str, seconds: Dict[str, float],
-            compiled: Optional[compiler.CompileResult] = None, key: str = '') -> BuildReport:
+            compiled: Optional[compiler.CompileResult] = None, key: str = '',
+            route: str = 'expanded', route_note: str = '') -> BuildReport:
     return BuildReport(
         cache_status=status, cache_note=note, backend=backend, method=method,
         seconds=MappingProxyType(dict(seconds)),
         optimisation=compiled.optimisation if compiled is not None else '',
-        target_flags=compiled.flags if compiled is not None else (), cache_key=key)
+        target_flags=compiled.flags if compiled is not None else (), cache_key=key,
+        route=route, route_note=route_note)
+
+
+def _key_backend(route: str) -> str:
+    """Return the backend part of the cache key of ``route`` (the expanded one is 'c')."""
+    return 'c' if route == 'expanded' else f'c-{route}'
 
 
 def _from_cache(system: System, method: str, found: cache.Loaded) -> NumericModel:
@@ -199,14 +210,14 @@ def _from_cache(system: System, method: str, found: cache.Loaded) -> NumericMode
 
 
 def _look_up(system: System, method: str, cache_dir: str, seconds: Dict[str, float],
-             start: float, accept_fallback: bool = True
+             start: float, accept_fallback: bool = True, route: str = 'expanded'
              ) -> Tuple[Optional[BuiltModel], cache.Loaded, str]:
     """Try the -O2 key, then the -O0 key; return (built or None, the -O2 look-up, note)."""
     notes = []
     first: Optional[cache.Loaded] = None
     levels = (compiler.OPTIMISATION, compiler.FALLBACK_OPTIMISATION)
     for level in levels if accept_fallback else levels[:1]:
-        key = cache.cache_key(system, method, 'c', level)
+        key = cache.cache_key(system, method, _key_backend(route), level)
         found = cache.load(cache_dir, key)
         if found.status == 'hit':
             try:
@@ -220,8 +231,10 @@ def _look_up(system: System, method: str, cache_dir: str, seconds: Dict[str, flo
                 if compiled.note:
                     note += f' ({compiled.note}; `serialdyn cache clear` retries '\
                             f'{compiler.OPTIMISATION})'
+                chosen = str(found.manifest.get('route', route))
+                why = str(found.manifest.get('route_note', ''))
                 return (BuiltModel(numeric, _report('hit', note, 'c', method, seconds,
-                                                    compiled, key)), found, '')
+                                                    compiled, key, chosen, why)), found, '')
         if first is None:
             first = found
         if found.status != 'absent':
@@ -234,7 +247,7 @@ def _quiet(stage: str, seconds: Optional[float]) -> None:
 
 
 def load_model(system: System, *, method: str = 'composed', cache_dir: str,
-               backend: str = 'c') -> Optional[BuiltModel]:
+               backend: str = 'c', route: str = 'expanded') -> Optional[BuiltModel]:
     """
     Return the model of ``system`` from the cache if it holds a verified entry, else None.
 
@@ -243,24 +256,32 @@ def load_model(system: System, *, method: str = 'composed', cache_dir: str,
     """
     if resolve_backend(backend) != 'c':
         return None
-    built, _, _ = _look_up(system, method, cache_dir, {}, time.perf_counter())
+    if route_refusal(check_route(route), method, 'c'):
+        route = 'expanded'
+    built, _, _ = _look_up(system, method, cache_dir, {}, time.perf_counter(), route=route)
     return built
 
 
 def build_model(system: System, *, method: str = 'composed', cache_dir: Optional[str] = None,
                 backend: str = 'auto', progress: Optional[Progress] = None,
-                accept_fallback: bool = True) -> BuiltModel:
+                accept_fallback: bool = True, route: str = 'expanded') -> BuiltModel:
     """
     Return a compiled numeric model of ``system`` and its :class:`BuildReport`.
 
     ``progress`` (optional) is called at the start (``seconds`` None) and end of each of
     :data:`STAGES` that runs.  ``accept_fallback`` False ignores a cached ``-O0`` entry and
-    builds at ``-O2`` again (replacing that entry when it succeeds).
+    builds at ``-O2`` again (replacing that entry when it succeeds).  ``route`` is
+    ``expanded``, ``composed`` or ``auto`` (:mod:`serialdyn_ros.core.route_choice`); the
+    report's ``route`` and ``route_note`` say which one the model uses and why.
     """
     progress = progress or _quiet
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     backend = resolve_backend(backend)
+    check_route(route)
+    refusal = route_refusal(route, method, backend)
+    if refusal:
+        route = 'expanded'
     seconds: Dict[str, float] = {}
     start = time.perf_counter()
     found: Optional[cache.Loaded] = None
@@ -268,7 +289,7 @@ def build_model(system: System, *, method: str = 'composed', cache_dir: Optional
     if cache_dir is not None and backend == 'c':
         progress('load', None)
         built, found, note = _look_up(system, method, cache_dir, seconds, start,
-                                      accept_fallback)
+                                      accept_fallback, route)
         progress('load', time.perf_counter() - start)
         if built is not None:
             return built
@@ -278,7 +299,13 @@ def build_model(system: System, *, method: str = 'composed', cache_dir: Optional
     symbolic = symbolic_model(system, method)
     seconds['derive'] = time.perf_counter() - mark
     progress('derive', seconds['derive'])
-    build = build_kernels(symbolic, backend, progress)
+    if route == 'expanded':
+        build, chosen, route_note = build_kernels(symbolic, backend, progress), route, refusal
+    else:
+        loads = tip_loads(system)
+        routed = build_route(system, symbolic, arm_model(system.large_arm, loads),
+                             arm_model(system.small_arm, loads), backend, route, progress)
+        build, chosen, route_note = routed.build, routed.route, routed.note
     seconds.update(build.seconds)
     numeric = NumericModel(build.kernels, build.info, system)
     if cache_dir is None or build.source is None:
@@ -290,23 +317,33 @@ def build_model(system: System, *, method: str = 'composed', cache_dir: Optional
             note = (build.note + ', nothing cached' if build.note
                     else f'backend {build.backend} has nothing to cache')
         return BuiltModel(numeric, _report(status, note, build.backend, method, seconds,
-                                           build.compiled))
+                                           build.compiled, route=chosen,
+                                           route_note=route_note))
     mark = time.perf_counter()
     progress('store', None)
-    report = _store(system, method, cache_dir, build, found, note, seconds, start)
+    report = _store(system, method, cache_dir, build, found, note, seconds, start,
+                    (route, chosen, route_note))
     progress('store', time.perf_counter() - mark)
     return BuiltModel(numeric, report)
 
 
 def _store(system: System, method: str, cache_dir: str, build: KernelBuild,
            found: cache.Loaded, note: str, seconds: Dict[str, float],
-           start: float) -> BuildReport:
-    """Store freshly built kernels under the key of the level they were built at."""
+           start: float, routes: Tuple[str, str, str] = ('expanded', 'expanded', '')
+           ) -> BuildReport:
+    """
+    Store freshly built kernels under the key of the level they were built at.
+
+    ``routes`` is (the requested route, the route built, why): the key follows the
+    requested one, the manifest records the other two.
+    """
+    requested, chosen, route_note = routes
     compiled = build.compiled
-    key = cache.cache_key(system, method, 'c', compiled.optimisation)
+    key = cache.cache_key(system, method, _key_backend(requested), compiled.optimisation)
     meta = {'backend': 'c', 'info': build.info.to_json(),
             'code_version': cache.code_version(), 'compile': cache.compile_json(compiled),
-            'seconds': {k: round(v, 4) for k, v in seconds.items()}}
+            'seconds': {k: round(v, 4) for k, v in seconds.items()},
+            'route': chosen, 'route_note': route_note}
     status, stored_note = cache.store(cache_dir, key, build.source,
                                       build.kernels.library.path, meta)
     if status == 'stored' and found.status == 'invalid':
@@ -315,8 +352,9 @@ def _store(system: System, method: str, cache_dir: str, build: KernelBuild,
         status = 'untrusted'
     if status in ('stored', 'rebuilt') and compiled.optimisation == compiler.OPTIMISATION:
         # A full -O2 build supersedes a degraded entry of the same description.
-        cache.remove_entry(cache_dir, cache.cache_key(system, method, 'c',
+        cache.remove_entry(cache_dir, cache.cache_key(system, method, _key_backend(requested),
                                                       compiler.FALLBACK_OPTIMISATION))
     notes = [n for n in (compiled.note, note, stored_note) if n]
     seconds['total'] = time.perf_counter() - start
-    return _report(status, '; '.join(notes), 'c', method, seconds, compiled, key)
+    return _report(status, '; '.join(notes), 'c', method, seconds, compiled, key, chosen,
+                   route_note)
