@@ -127,9 +127,12 @@ ratios.  `--quick` runs the same code with few repetitions (the CI smoke test,
 What is measured (`serialdyn_ros.core.evaluate`, backend `c`): the model is generated as C
 (common subexpressions eliminated with symengine over M, G and the derivatives
 D_i = dM/dq_i together; the Christoffel C is contracted from D and qd in the generated code,
-never expanded symbolically), compiled with gcc (`-O2 -march=native`, the batch kernel with
-GCC vector types over 8 states per AVX-512 register and glibc's vector sin/cos), loaded with
-ctypes and cached on disk (`serialdyn_ros.core.cache`).
+never expanded symbolically), compiled with gcc (`-O2 -march=native` as three translation
+units, two compilers at a time; the level actually used is in each build's report, and a
+fallback below `-O2` is marked), the batch kernel with GCC vector types whose width follows
+the machine it is built on (8 states per vector with AVX-512, 4 with AVX/AVX2, else 2: each
+section's machine line and text say what was measured there) and glibc's vector sin/cos,
+loaded with ctypes and cached on disk (`serialdyn_ros.core.cache`).
 
 """
 

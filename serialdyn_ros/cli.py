@@ -98,6 +98,14 @@ def _system_settings_gravity(args: argparse.Namespace):
     return system, overrides, gravity
 
 
+def _warn_degraded(report, system, method: str, cache_dir: Optional[str]) -> None:
+    """Say on stderr that the library is below -O2; start the background -O2 build."""
+    if report.degraded:
+        from .core.build_worker import upgrade_if_degraded
+        upgrade = upgrade_if_degraded(report, system, None, cache_dir, method)
+        print(f'serialdyn: warning: {report.compile_note}{upgrade}', file=sys.stderr)
+
+
 def command_eval(args: argparse.Namespace) -> int:
     """Evaluate every term at one state and print one JSON object."""
     from .core.backends import available_backends
@@ -118,6 +126,7 @@ def command_eval(args: argparse.Namespace) -> int:
     except (ValueError, OSError, RuntimeError) as error:
         raise CliError(f'cannot build the numeric model (backend {backend}): {error}') \
             from None
+    _warn_degraded(report, system, args.method, cache_dir)
     model = model.with_values(overrides, gravity)
     M, G = model.mass_and_gravity(q)
     C = model.coriolis_matrix(q, qd)

@@ -65,3 +65,40 @@ def test_bench_demo_quick(tmp_path, installed_prefix):
     stdout, output = _run('bench_demo.py', tmp_path, '--duration', '1')
     _check_table(stdout, output, 'demo')
     assert 'free-running' in stdout
+
+
+def test_bench_scale_quick(tmp_path):
+    """The scale benchmark builds (child, niced, time limit), checks and times case 5.1."""
+    pytest.importorskip('pinocchio')
+    stdout, output = _run('bench_scale.py', tmp_path, '--systems', 'case51', '--timeout',
+                          '300')
+    assert '| system' in stdout and '| case 5.1' in stdout and 'Targets (issue 15)' in stdout
+    text = output.read_text()
+    assert '<!-- bench:scale begin -->' in text and '<!-- bench:scale end -->' in text
+    assert 'Reproduce: `python -m bench.bench_scale --systems case51' in text
+
+
+def test_scale_systems_have_the_sizes_of_the_issue():
+    """Every system of issue 15's table is built from example-robot-data with its N."""
+    sys.path.insert(0, str(ROOT))
+    from bench import scale_systems
+    from serialdyn_ros.core.description import DescriptionError
+
+    expected = {'case51': 6, 'mobile_ur5': 9, 'panda': 7, 'base_panda': 10, 'ur10_ur5': 12,
+                'ur10_ur10': 12, 'ur10_panda': 13, 'panda_panda': 14, 'base_ur10_ur5': 15,
+                'ur10_ur5_ur5': 18}
+    assert list(expected) == list(scale_systems.SYSTEMS)
+    for name, size in expected.items():
+        try:
+            system = scale_systems.load(name)
+        except DescriptionError as error:
+            if 'example-robot-data' in str(error):
+                pytest.skip(str(error))
+            raise
+        assert len(system.coordinate_names) == size, name
+    # The split Panda is the whole Panda: its masses add up to the URDF's chain.
+    split = scale_systems.load('panda')
+    whole = scale_systems.load('base_panda').small_arm
+    masses = [float(j.link.mass) for arm in (split.large_arm, split.small_arm)
+              for j in arm.joints]
+    assert sum(masses) == pytest.approx(sum(float(j.link.mass) for j in whole.joints))

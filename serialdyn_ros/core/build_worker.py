@@ -24,6 +24,11 @@ Line                                                   Meaning
 ``{"event": "error", "message": M}``                   the build failed: ``M`` says why
 =====================================================  =====================================
 
+A second job, ``upgrade`` (:func:`start_upgrade`), rebuilds a description whose cached
+library was degraded (``-O0`` because ``-O2`` exceeded the compile timeout) at ``-O2`` in a
+detached, niced process with a long time limit, and stores it in the cache; the next load
+picks it up.
+
 The request holds the description *document* (already loaded: URDF arms expanded) and its
 ``source`` path, so the child builds the same :class:`~serialdyn_ros.core.description.System`
 and the parent checks that the child's cache key is its own.  The child dies with its
@@ -53,6 +58,9 @@ POLL_PERIOD = 0.1          # s: how often the parent checks should_stop and the 
 HEARTBEAT_PERIOD = 30.0    # s: how often a long stage is reported again (``seconds`` < 0)
 PARENT_CHECK_PERIOD = 0.5  # s: how often the child checks that its parent is alive
 STOP_GRACE = 2.0           # s: the longest a kill waits for the child to be reaped
+UPGRADE_TIMEOUT = 3600.0   # s: the compile time a background -O2 upgrade may take
+UPGRADE_NICE = 10          # its niceness increment
+UPGRADE_MARK = 'upgrade'   # in the name of its marker directory in the cache
 
 Progress = Callable[[str, Optional[float]], None]
 
@@ -210,8 +218,7 @@ def build_in_child(document: Mapping[Any, Any], source: Optional[str], *, system
             on_start(child)
         done = child.wait(timeout, should_stop, progress)
         key = str(done.get('key'))
-        keys = [cache.cache_key(system, method, 'c', level)
-                for level in (compiler.OPTIMISATION, compiler.FALLBACK_OPTIMISATION)]
+        keys = [cache.cache_key(system, method, 'c', level) for level in compiler.LADDER]
         if key not in keys:
             raise BuildError('the build process derived another description (cache key '
                              f'{key[:12]}, expected {keys[0][:12]})')
@@ -227,6 +234,125 @@ def build_in_child(document: Mapping[Any, Any], source: Optional[str], *, system
                                  cache_note=str(done.get('note', '')),
                                  seconds=MappingProxyType(seconds))
     return pipeline.BuiltModel(built.model, report)
+
+
+# -- background upgrade of a degraded entry ---------------------------------------------------
+def upgrade_running(cache_dir: str, key: str) -> Optional[int]:
+    """Return the pid of a live upgrade of entry ``key`` in ``cache_dir``, or None."""
+    from .cache_files import process_alive
+
+    try:
+        names = os.listdir(cache_dir)
+    except OSError:
+        return None
+    for name in names:
+        pid = name.split('-', 2)[1] if name.startswith('.tmp-') else ''
+        if name.endswith(f'-{UPGRADE_MARK}-{key[:16]}') and pid.isdigit() \
+                and process_alive(int(pid)):
+            return int(pid)
+    return None
+
+
+def start_upgrade(document: Optional[Mapping[Any, Any]], source: Optional[str], *,
+                  cache_dir: str, method: str = 'composed',
+                  key: str = '') -> Optional[subprocess.Popen]:
+    """
+    Start a detached ``-O2`` build of a description whose cached library is degraded.
+
+    The child (``python -m serialdyn_ros.core.build_worker``, job ``upgrade``) runs in a
+    session of its own and outlives its parent; it lowers its priority (``nice``
+    :data:`UPGRADE_NICE`), compiles at ``-O2`` only, for up to :data:`UPGRADE_TIMEOUT`
+    seconds, and stores the entry through :func:`serialdyn_ros.core.cache.store` (written
+    aside, renamed into place, hash-verified on every load), which removes the degraded
+    entries.  ``document`` None reads the description from the file ``source``.  While it
+    runs, a marker ``.tmp-<pid>-...-upgrade-<key>`` in ``cache_dir`` says so (removed by
+    the next process that uses the cache once the pid is gone).  Return the process, or
+    None when an upgrade of ``key`` (the degraded entry's ``-O2`` key) already runs.
+    """
+    if key and upgrade_running(cache_dir, key):
+        return None
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join(
+        [_package_root()] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
+    payload = json.dumps({'job': 'upgrade', 'document': document, 'source': source,
+                          'method': method, 'cache_dir': cache_dir}).encode()
+    process = subprocess.Popen([sys.executable, '-m', MODULE], stdin=subprocess.PIPE,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+                               start_new_session=True)
+    try:
+        process.stdin.write(payload)
+        process.stdin.close()
+    except OSError:
+        pass
+    # Reap it when it ends (no zombie), without holding anyone up.
+    threading.Thread(target=process.wait, name='serialdyn-upgrade-reaper',
+                     daemon=True).start()
+    return process
+
+
+def upgrade_if_degraded(report, system, document: Optional[Mapping[Any, Any]],
+                        cache_dir: Optional[str], method: str = 'composed') -> str:
+    """
+    Start :func:`start_upgrade` of ``system`` when ``report`` (its BuildReport) is degraded.
+
+    ``document`` is the system's loaded description (None: read from ``system.source``).
+    Return what to tell the user, starting with '; ' ('' when nothing was degraded, the
+    library is not in ``cache_dir`` or there is none).
+    """
+    from . import cache, compiler
+
+    if not report.degraded or not cache_dir or report.cache_status not in (
+            'hit', 'stored', 'rebuilt', 'kept'):
+        return ''
+    key = cache.cache_key(system, method, 'c', compiler.OPTIMISATION)
+    running = upgrade_running(cache_dir, key)
+    if running:
+        return f'; an {compiler.OPTIMISATION} build runs in the background (pid {running})'
+    if document is None and not system.source:
+        return ''
+    try:
+        process = start_upgrade(document, system.source, cache_dir=cache_dir, method=method,
+                                key=key)
+    except OSError as error:
+        return f'; the background {compiler.OPTIMISATION} build could not start: {error}'
+    pid = process.pid if process is not None else upgrade_running(cache_dir, key)
+    return (f'; building {compiler.OPTIMISATION} in the background (pid {pid}, niced, up to '
+            f'{UPGRADE_TIMEOUT:.0f} s of compiling): the next load or reload uses it')
+
+
+def _upgrade(request: Mapping[str, Any], emit: Callable[[Dict[str, Any]], None]) -> None:
+    """Build at -O2 only, with the long time limit, and store it (the ``upgrade`` job)."""
+    from . import cache, compiler, pipeline
+    from .description import read_document, system_from_document
+
+    try:
+        os.nice(UPGRADE_NICE)
+    except OSError:
+        pass
+    source = request.get('source')
+    document = request.get('document')
+    if document is None:
+        if not source:
+            raise BuildError('an upgrade needs a document or a source file')
+        document = read_document(str(source))
+    system = system_from_document(document, source=source)
+    method = str(request.get('method', 'composed'))
+    cache_dir = str(request['cache_dir'])
+    key = cache.cache_key(system, method, 'c', compiler.OPTIMISATION)
+    if upgrade_running(cache_dir, key):
+        raise BuildError(f'an upgrade of {key[:12]} runs already')
+    mark = tempfile.mkdtemp(prefix=f'.tmp-{os.getpid()}-', suffix=f'-{UPGRADE_MARK}-{key[:16]}',
+                            dir=cache_dir)
+    try:
+        compiler.LADDER = (compiler.OPTIMISATION,)
+        compiler.COMPILE_TIMEOUT = float(request.get('timeout') or UPGRADE_TIMEOUT)
+        report = pipeline.build_model(system, method=method, cache_dir=cache_dir,
+                                      backend='c', accept_fallback=False).report
+    finally:
+        shutil.rmtree(mark, ignore_errors=True)
+    emit({'event': 'done', 'key': report.cache_key, 'cache_dir': cache_dir,
+          'status': report.cache_status, 'note': report.cache_note,
+          'seconds': dict(report.seconds)})
 
 
 # -- child side -------------------------------------------------------------------------------
@@ -305,6 +431,9 @@ def main() -> int:
         if len(raw) > MAX_REQUEST_BYTES:
             raise BuildError(f'request larger than {MAX_REQUEST_BYTES} bytes')
         request = json.loads(raw.decode('utf-8'))
+        if request.get('job') == 'upgrade':         # outlives its parent
+            _upgrade(request, emit)
+            return 0
         _die_with_parent(int(request.get('parent_pid') or os.getppid()))
         if request.get('job') != 'build':
             raise BuildError(f'unknown job {request.get("job")!r}')

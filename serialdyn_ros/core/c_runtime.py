@@ -3,15 +3,18 @@ The fixed C text of every generated library: includes, SIMD types, the batch run
 
 :mod:`serialdyn_ros.core.codegen` prints a model's kernels between these pieces:
 
-==================  ==============================================================
-Text                What it holds
-==================  ==============================================================
-``HEADER``          includes, the vector type ``vd`` (``SD_W`` lanes: 8 with
-                    AVX-512, 4 with AVX, else 2), vector sine/cosine
-``BLOCK_TEMPLATE``  one ``SD_W``-state block of a batch kernel
-``BATCH_TEMPLATE``  the POSIX-thread runner of ``sd_*_batch`` (``count`` states
-                    split over ``threads``)
-==================  ==============================================================
+=========================  =======================================================
+Text                       What it holds
+=========================  =======================================================
+``HEADER``                 includes, the vector type ``vd`` (``SD_W`` lanes: 8 with
+                           AVX-512, 4 with AVX, else 2), vector sine/cosine, the
+                           translation-unit switches ``SD_PART1..3``
+``BLOCK_TEMPLATE``         one ``SD_W``-state block of a batch kernel (part 2)
+``MASS_GRAVITY_TEMPLATE``  ``sd_mass_gravity*`` and the POSIX-thread runner of
+                           ``sd_*_batch`` (part 1)
+``TERMS_TEMPLATE``         ``sd_terms`` and ``sd_terms_batch`` (part 3)
+``BATCH_TEMPLATE``         both, for a source that is one translation unit
+=========================  =======================================================
 """
 
 HEADER = r"""#include <math.h>
@@ -55,12 +58,14 @@ static inline vd vpow(vd x, vd y)
 #define SD_W 1
 #endif
 
-/* SD_PART 1: the per-state kernels and drivers; 2: the SIMD batch kernel; 0: both. */
+/* SD_PART 1: the small kernels and the thread runner; 2: the SIMD batch kernel;
+   3: the per-state terms kernel and its drivers; 0: all in one translation unit. */
 #ifndef SD_PART
 #define SD_PART 0
 #endif
 #define SD_PART1 (SD_PART == 0 || SD_PART == 1)
 #define SD_PART2 (SD_PART == 0 || SD_PART == 2)
+#define SD_PART3 (SD_PART == 0 || SD_PART == 3)
 
 typedef struct {
     long begin, end;
@@ -69,6 +74,7 @@ typedef struct {
 } sd_job;
 
 void sd_terms_block(long k, const sd_job *j);
+int sd_run_jobs(long count, int threads, const sd_job *base, void *(*worker)(void *));
 """
 
 # Part 2: one block of SD_W states through the SIMD kernel (lanes gathered and scattered).
@@ -97,31 +103,11 @@ void sd_terms_block(long k, const sd_job *j)
 }
 """
 
-# The batch drivers: states in blocks of SD_W lanes (SIMD), split over threads.
-BATCH_TEMPLATE = r"""
+# Part 1: the mass-and-gravity drivers and the thread runner every batch kernel uses.
+MASS_GRAVITY_TEMPLATE = r"""
 void sd_mass_gravity(const double *q, const double *p, double *o)
 {
     mass_gravity(q, p, o, o + @NN@);
-}
-
-void sd_terms(const double *q, const double *qd, const double *qdd, const double *p,
-              double *o)
-{
-    terms(q, qd, qdd, p, o, o + @NN@, o + 2 * @NN@, o + 2 * @NN@ + @N@,
-          o + 2 * @NN@ + 2 * @N@);
-}
-
-static void terms_range(const sd_job *j)
-{
-    long k = j->begin;
-#if SD_VECTOR
-    for (; k + SD_W <= j->end; k += SD_W)
-        sd_terms_block(k, j);
-#endif
-    for (; k < j->end; ++k)
-        terms(j->q + k * @N@, j->qd + k * @N@, j->qdd ? j->qdd + k * @N@ : NULL, j->p,
-              j->M + k * @NN@, j->C + k * @NN@, j->G + k * @N@, j->Kq + k * @N@,
-              j->tau + k * @N@);
 }
 
 static void mass_gravity_range(const sd_job *j)
@@ -130,7 +116,6 @@ static void mass_gravity_range(const sd_job *j)
         mass_gravity(j->q + k * @N@, j->p, j->M + k * @NN@, j->G + k * @N@);
 }
 
-static void *terms_worker(void *arg) { terms_range((const sd_job *)arg); return NULL; }
 static void *mass_gravity_worker(void *arg)
 {
     mass_gravity_range((const sd_job *)arg);
@@ -140,7 +125,7 @@ static void *mass_gravity_worker(void *arg)
 #define SD_MAX_THREADS 64
 
 /* Run jobs over [0, count) on up to `threads` threads; 0 if all went well. */
-static int run_jobs(long count, int threads, const sd_job *base, void *(*worker)(void *))
+int sd_run_jobs(long count, int threads, const sd_job *base, void *(*worker)(void *))
 {
     sd_job jobs[SD_MAX_THREADS];
     pthread_t ids[SD_MAX_THREADS];
@@ -165,18 +150,47 @@ static int run_jobs(long count, int threads, const sd_job *base, void *(*worker)
     return 0;
 }
 
+int sd_mass_gravity_batch(long count, int threads, const double *q, const double *p,
+                          double *M, double *G)
+{
+    sd_job base = {0, count, q, NULL, NULL, p, M, NULL, G, NULL, NULL};
+    return sd_run_jobs(count, threads, &base, mass_gravity_worker);
+}
+"""
+
+# Part 3: the per-state terms drivers; states in blocks of SD_W lanes (SIMD), split over
+# threads.
+TERMS_TEMPLATE = r"""
+void sd_terms(const double *q, const double *qd, const double *qdd, const double *p,
+              double *o)
+{
+    terms(q, qd, qdd, p, o, o + @NN@, o + 2 * @NN@, o + 2 * @NN@ + @N@,
+          o + 2 * @NN@ + 2 * @N@);
+}
+
+static void terms_range(const sd_job *j)
+{
+    long k = j->begin;
+#if SD_VECTOR
+    for (; k + SD_W <= j->end; k += SD_W)
+        sd_terms_block(k, j);
+#endif
+    for (; k < j->end; ++k)
+        terms(j->q + k * @N@, j->qd + k * @N@, j->qdd ? j->qdd + k * @N@ : NULL, j->p,
+              j->M + k * @NN@, j->C + k * @NN@, j->G + k * @N@, j->Kq + k * @N@,
+              j->tau + k * @N@);
+}
+
+static void *terms_worker(void *arg) { terms_range((const sd_job *)arg); return NULL; }
+
 int sd_terms_batch(long count, int threads, const double *q, const double *qd,
                    const double *qdd, const double *p, double *M, double *C, double *G,
                    double *Kq, double *tau)
 {
     sd_job base = {0, count, q, qd, qdd, p, M, C, G, Kq, tau};
-    return run_jobs(count, threads, &base, terms_worker);
-}
-
-int sd_mass_gravity_batch(long count, int threads, const double *q, const double *p,
-                          double *M, double *G)
-{
-    sd_job base = {0, count, q, NULL, NULL, p, M, NULL, G, NULL, NULL};
-    return run_jobs(count, threads, &base, mass_gravity_worker);
+    return sd_run_jobs(count, threads, &base, terms_worker);
 }
 """
+
+# Both drivers in one translation unit (a source that puts everything in part 1).
+BATCH_TEMPLATE = MASS_GRAVITY_TEMPLATE + TERMS_TEMPLATE

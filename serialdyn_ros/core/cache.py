@@ -299,7 +299,9 @@ def remove_entry(cache_dir: str, key: str) -> bool:
         return False
     if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.geteuid():
         return False
-    shutil.rmtree(entry, ignore_errors=True)
+    # Moved aside first, so that a reader sees the whole entry or none of it.
+    if _move_aside(cache_dir, entry):
+        shutil.rmtree(entry, ignore_errors=True)
     return not os.path.lexists(entry)
 
 

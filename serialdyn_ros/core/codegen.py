@@ -33,6 +33,11 @@ AVX-512, 4 with AVX, else 2; sine and cosine from glibc's vector math library wh
 max error 4 ulp instead of 1) and split the states over ``threads`` POSIX threads.  The
 library is compiled with ``-march=native``, so the cache key includes the CPU's flags.
 
+A source is three translation units (:data:`PARTS`, selected by ``-DSD_PART=k``; 0 is the
+whole source as one unit): the small kernels (prepare, constant, mass and gravity, blocks,
+energy) with the thread runner, the SIMD batch kernel, and the per-state terms kernel, so
+that the two largest functions compile in separate compiler processes.
+
 The C text is printed by a whitelisting walk over the expression tree (numbers, the
 arithmetic operators, ``sin``, ``cos``, ``sqrt``, input symbols and CSE temporaries); every
 input symbol is printed as an array element (``q[2]``, ``p[7]``), so no name from a user's
@@ -48,9 +53,11 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import symengine as se
 
-from .c_runtime import BATCH_TEMPLATE, BLOCK_TEMPLATE, HEADER
+from .c_runtime import BLOCK_TEMPLATE, HEADER, MASS_GRAVITY_TEMPLATE, TERMS_TEMPLATE
 
-CODEGEN_VERSION = '5'
+CODEGEN_VERSION = '6'
+#: the translation units of a source (``-DSD_PART=k``): small kernels, SIMD batch, terms
+PARTS = (1, 2, 3)
 
 
 class CodegenError(RuntimeError):
@@ -358,6 +365,7 @@ def generate(model, parameter_symbols: Sequence[se.Basic],
     }}""")
         return body
 
+    out.append(MASS_GRAVITY_TEMPLATE.replace('@N@', str(n)).replace('@NN@', str(n * n)))
     out.append('#endif /* part 1 */\n')
     out.append('#if SD_PART2 && SD_VECTOR')
     out.append('static inline void terms_v(const vd *q, const vd *qd, const vd *qdd, '
@@ -367,7 +375,7 @@ def generate(model, parameter_symbols: Sequence[se.Basic],
     out.append('}\n')
     out.append(BLOCK_TEMPLATE.replace('@N@', str(n)).replace('@NN@', str(n * n)))
     out.append('#endif /* part 2 */\n')
-    out.append('#if SD_PART1')
+    out.append('#if SD_PART3')
     out.append('static inline void terms(const double *q, const double *qd, const double *qdd,'
                '\n                         const double *p, double *M, double *C, double *G,'
                ' double *Kq,\n                         double *tau)\n{')
@@ -375,9 +383,11 @@ def generate(model, parameter_symbols: Sequence[se.Basic],
     out.append('}\n')
 
     # Exported entry points.
-    out.append(BATCH_TEMPLATE.replace('@N@', str(n)).replace('@NN@', str(n * n)))
+    out.append(TERMS_TEMPLATE.replace('@N@', str(n)).replace('@NN@', str(n * n)))
+    out.append('#endif /* part 3 */\n')
 
     # Blocks.
+    out.append('#if SD_PART1')
     block_out: List[Tuple[str, se.Basic]] = []
     start = 0
     for name, b in model.blocks.items():

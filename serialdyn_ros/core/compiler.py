@@ -5,14 +5,18 @@ Compile generated C with the system compiler, in bounded time, and say how it wa
 Name                        Meaning
 ==========================  ==========================================================
 ``OPTIMISATION``            the requested level (``-O2``)
-``FALLBACK_OPTIMISATION``   used when ``-O2`` exceeds :data:`COMPILE_TIMEOUT` (``-O0``)
+``LADDER``                  the levels tried in turn, each for :data:`COMPILE_TIMEOUT`
+``FALLBACK_OPTIMISATION``   the last level of the ladder (``-O0``)
 ``TUNING_FLAGS``            target flags (``-march=native``: the code follows the CPU)
-``COMPILE_TIMEOUT``         seconds of wall time for the compile commands (120)
+``COMPILE_TIMEOUT``         seconds of wall time for one level's compile commands (120)
+``JOBS``                    compiler processes at once (2)
 :class:`CompileResult`      path, level and flags used, and a note when degraded
 ==========================  ==========================================================
 
-The two parts of a source (per-state kernels, SIMD batch kernel) compile at the same time,
-each in its own process group (killed on timeout or interruption).
+A source is compiled as separate translation units (:data:`~serialdyn_ros.core.codegen.PARTS`:
+the small kernels, the SIMD batch kernel, the per-state terms kernel), :data:`JOBS` at a
+time, each in its own process group (killed on timeout or interruption), and linked into
+one shared library.
 """
 
 from __future__ import annotations
@@ -24,16 +28,23 @@ import signal
 import subprocess
 import tempfile
 import time
-from typing import List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from .codegen import CodegenError
+from .codegen import CodegenError, PARTS
 
 OPTIMISATION = '-O2'
-FALLBACK_OPTIMISATION = '-O0'
+#: the levels tried in turn when one exceeds :data:`COMPILE_TIMEOUT` (see docs/BENCHMARKS.md)
+LADDER = ('-O2', '-O0')
+FALLBACK_OPTIMISATION = LADDER[-1]
+#: every level below OPTIMISATION whose entry a look-up serves (with its note)
+DEGRADED_LEVELS = ('-O1', '-O0')
 COMPILE_FLAGS = (OPTIMISATION, '-fPIC', '-fno-math-errno')
 LINK_FLAGS = ('-shared', '-fPIC')
 TUNING_FLAGS = ('-march=native', '-pthread')
 COMPILE_TIMEOUT = 120.0
+#: compiler processes run at once (the translation units of one source)
+JOBS = 2
+POLL = 0.02          # s between checks of the running compilers
 
 
 def find_compiler() -> Optional[str]:
@@ -52,42 +63,54 @@ def _kill_group(proc: subprocess.Popen) -> None:
         os.killpg(proc.pid, signal.SIGKILL)
     except OSError:
         pass
-    proc.communicate()
+    proc.wait()
 
 
-def _run_compilers(cmds: Sequence[List[str]], compiler: str) -> List[Tuple[int, str]]:
+def _run_compilers(cmds: Sequence[List[str]], compiler: str,
+                   jobs: int = 0) -> List[Tuple[int, str]]:
     """
-    Run compiler commands at the same time, each in its own process group.
+    Run compiler commands, at most ``jobs`` (default :data:`JOBS`) at a time.
 
-    Return (returncode, stderr) of each; kill every group and raise :class:`CodegenError`
-    when they do not finish within :data:`COMPILE_TIMEOUT` (any other interruption kills
-    them too and propagates).
+    Each runs in its own process group, its messages in a temporary file.  Return
+    (returncode, messages) of each, in order; kill every group and raise
+    :class:`CodegenError` when they do not all finish within :data:`COMPILE_TIMEOUT` (any
+    other interruption kills them too and propagates).
     """
-    procs: List[subprocess.Popen] = []
-    try:
-        for cmd in cmds:
-            procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                          text=True, start_new_session=True))
-    except OSError as exc:
-        for proc in procs:
-            _kill_group(proc)
-        raise CodegenError(f'compiler {compiler} failed: {exc}') from exc
-    results = []
+    jobs = max(int(jobs or JOBS), 1)
+    waiting = list(range(len(cmds)))
+    running: Dict[int, Tuple[subprocess.Popen, Any]] = {}
+    results: Dict[int, Tuple[int, str]] = {}
     deadline = time.monotonic() + COMPILE_TIMEOUT
     try:
-        for proc in procs:
-            _, stderr = proc.communicate(timeout=max(deadline - time.monotonic(), 0.1))
-            results.append((proc.returncode, stderr))
-    except subprocess.TimeoutExpired:
-        for proc in procs:
-            _kill_group(proc)
-        raise CodegenError(f'compiler {compiler} did not finish within '
-                           f'{COMPILE_TIMEOUT:.0f} s') from None
+        while waiting or running:
+            while waiting and len(running) < jobs:
+                index = waiting.pop(0)
+                log = tempfile.TemporaryFile(mode='w+')
+                try:
+                    proc = subprocess.Popen(cmds[index], stdout=log, stderr=log, text=True,
+                                            start_new_session=True)
+                except OSError as exc:
+                    log.close()
+                    raise CodegenError(f'compiler {compiler} failed: {exc}') from exc
+                running[index] = (proc, log)
+            for index, (proc, log) in list(running.items()):
+                if proc.poll() is not None:
+                    log.seek(0)
+                    results[index] = (proc.returncode, log.read())
+                    log.close()
+                    del running[index]
+            if not running:
+                continue
+            if time.monotonic() >= deadline:
+                raise CodegenError(f'compiler {compiler} did not finish within '
+                                   f'{COMPILE_TIMEOUT:.0f} s')
+            time.sleep(min(POLL, max(deadline - time.monotonic(), 0.0)))
     except BaseException:
-        for proc in procs:
+        for proc, log in running.values():
             _kill_group(proc)
+            log.close()
         raise
-    return results
+    return [results[k] for k in range(len(cmds))]
 
 
 @dataclass(frozen=True)
@@ -105,19 +128,22 @@ class CompileResult:
         return bool(self.note)
 
 
-def compile_source(text: str, target: str, compiler: Optional[str] = None) -> CompileResult:
+def compile_source(text: str, target: str, compiler: Optional[str] = None,
+                   levels: Sequence[str] = (), parts: Sequence[int] = PARTS) -> CompileResult:
     """
     Compile C ``text`` into the shared library ``target``; say how in a :class:`CompileResult`.
 
-    The two parts of the source (per-state kernels, SIMD batch kernel) are compiled at the
-    same time and linked.  Flags that the compiler refuses are dropped one set at a time;
-    when optimising takes longer than :data:`COMPILE_TIMEOUT`, ``-O0`` is used instead.
-    Either is reported in the result's ``note`` (empty when the requested level
-    :data:`OPTIMISATION` and :data:`TUNING_FLAGS` were used).
+    The translation units of the source (``-DSD_PART=k`` for ``k`` in ``parts``, see
+    :data:`~serialdyn_ros.core.codegen.PARTS`; ``(0,)`` is the whole source as one unit)
+    are compiled :data:`JOBS` at a time and linked.  Flags that the compiler refuses are
+    dropped one set at a time; when a level of ``levels`` (default :data:`LADDER`) takes
+    longer than :data:`COMPILE_TIMEOUT`, the next one is used.  Either is reported in the
+    result's ``note`` (empty when the first level and :data:`TUNING_FLAGS` were used).
     """
     compiler = compiler or find_compiler()
     if compiler is None:
         raise CodegenError('no C compiler found (set $CC, or install gcc)')
+    levels = tuple(levels) or LADDER
     directory = os.path.dirname(os.path.abspath(target))
     notes: List[str] = []
     with tempfile.TemporaryDirectory(prefix='serialdyn-cc-', dir=directory) as tmp:
@@ -128,23 +154,23 @@ def compile_source(text: str, target: str, compiler: Optional[str] = None) -> Co
         errors: List[str] = []
         attempts = [(TUNING_FLAGS + ('-DSD_LIBMVEC',), ('-lmvec',)), (TUNING_FLAGS, ()),
                     (('-pthread',), ()), ((), ())]
-        level = OPTIMISATION
+        rung = 0
         for extra, libs in attempts:
-            objects = [os.path.join(tmp, f'part{k}.o') for k in (1, 2)]
+            objects = [os.path.join(tmp, f'part{k}.o') for k in parts]
             while True:
-                cmds = [[compiler, level, *COMPILE_FLAGS[1:], *extra, f'-DSD_PART={k}', '-c',
-                         '-o', obj, src] for k, obj in zip((1, 2), objects)]
+                cmds = [[compiler, levels[rung], *COMPILE_FLAGS[1:], *extra, f'-DSD_PART={k}',
+                         '-c', '-o', obj, src] for k, obj in zip(parts, objects)]
                 try:
                     results = _run_compilers(cmds, compiler)
                     break
                 except CodegenError as exc:
-                    if level == FALLBACK_OPTIMISATION:
+                    if rung + 1 == len(levels):
                         raise
-                    # The optimiser took too long: unoptimised code compiles in seconds.
+                    # The optimiser took too long: the next level compiles faster.
                     errors.append(str(exc))
-                    notes.append(f'built at {FALLBACK_OPTIMISATION} because {OPTIMISATION} '
+                    notes.append(f'built at {levels[rung + 1]} because {levels[rung]} '
                                  f'exceeded {COMPILE_TIMEOUT:.0f} s')
-                    level = FALLBACK_OPTIMISATION
+                    rung += 1
             failed = [(cmd, err) for cmd, (rc, err) in zip(cmds, results) if rc != 0]
             if not failed:
                 link = [compiler, *LINK_FLAGS, *extra, '-o', lib, *objects, *libs, '-lm']
@@ -160,4 +186,4 @@ def compile_source(text: str, target: str, compiler: Optional[str] = None) -> Co
     if not set(TUNING_FLAGS) <= set(flags):
         notes.append(f'the compiler refused {" ".join(TUNING_FLAGS)}; built with '
                      f'{" ".join(flags) or "no tuning flags"}')
-    return CompileResult(target, level, flags, '; '.join(notes))
+    return CompileResult(target, levels[rung], flags, '; '.join(notes))

@@ -48,9 +48,14 @@ report's ``cache_status`` / ``cache_note`` say so (the node logs them).
 When ``-O2`` does not finish within :data:`~serialdyn_ros.core.compiler.COMPILE_TIMEOUT`
 the library is built at ``-O0``; the report says so (``optimisation``, ``cache_note``:
 "built at -O0 because -O2 exceeded 120 s") and the library is stored under the ``-O0``
-key, never under the ``-O2`` one.  A look-up tries the ``-O2`` key first and serves an
-``-O0`` entry with the same note; ``build_model(..., accept_fallback=False)`` ignores it and
-builds at ``-O2`` again, and a successful ``-O2`` build replaces the ``-O0`` entry.
+key, never under the ``-O2`` one (the levels tried are
+:data:`~serialdyn_ros.core.compiler.LADDER`).  A look-up tries the ``-O2`` key first and
+serves a degraded entry with the same note (``compile_note``);
+``build_model(..., accept_fallback=False)`` ignores it and builds at ``-O2`` again, and a
+successful ``-O2`` build replaces the degraded entries.  The node and ``serialdyn eval``
+then start :func:`~serialdyn_ros.core.build_worker.start_upgrade`: a detached, niced
+``-O2`` build with a long time limit that stores its entry atomically (the next load picks
+it up).
 
 =================  ====================================================================
 ``cache_status``   Meaning
@@ -106,6 +111,9 @@ class BuildReport:
     cache_key: str = ''
     route: str = 'expanded'
     route_note: str = ''
+    #: how the library was built when it was degraded ("built at -O0 because -O2 exceeded
+    #: 120 s"), else ''
+    compile_note: str = ''
 
     @property
     def derivation_seconds(self) -> float:
@@ -124,7 +132,7 @@ class BuildReport:
                 'seconds': {k: float(v) for k, v in self.seconds.items()},
                 'optimisation': self.optimisation, 'target_flags': list(self.target_flags),
                 'cache_key': self.cache_key, 'route': self.route,
-                'route_note': self.route_note}
+                'route_note': self.route_note, 'compile_note': self.compile_note}
 
 
 class BuiltModel(NamedTuple):
@@ -193,7 +201,8 @@ def _report(status: str, note: str, backend: str, method: str, seconds: Dict[str
         seconds=MappingProxyType(dict(seconds)),
         optimisation=compiled.optimisation if compiled is not None else '',
         target_flags=compiled.flags if compiled is not None else (), cache_key=key,
-        route=route, route_note=route_note)
+        route=route, route_note=route_note,
+        compile_note=compiled.note if compiled is not None else '')
 
 
 def _key_backend(route: str) -> str:
@@ -212,10 +221,11 @@ def _from_cache(system: System, method: str, found: cache.Loaded) -> NumericMode
 def _look_up(system: System, method: str, cache_dir: str, seconds: Dict[str, float],
              start: float, accept_fallback: bool = True, route: str = 'expanded'
              ) -> Tuple[Optional[BuiltModel], cache.Loaded, str]:
-    """Try the -O2 key, then the -O0 key; return (built or None, the -O2 look-up, note)."""
+    """Try the keys of the ladder's levels in turn; return (built or None, the first look-up,
+    note)."""
     notes = []
     first: Optional[cache.Loaded] = None
-    levels = (compiler.OPTIMISATION, compiler.FALLBACK_OPTIMISATION)
+    levels = (compiler.OPTIMISATION,) + compiler.DEGRADED_LEVELS
     for level in levels if accept_fallback else levels[:1]:
         key = cache.cache_key(system, method, _key_backend(route), level)
         found = cache.load(cache_dir, key)
@@ -351,9 +361,10 @@ def _store(system: System, method: str, cache_dir: str, build: KernelBuild,
     if found.status == 'untrusted':
         status = 'untrusted'
     if status in ('stored', 'rebuilt') and compiled.optimisation == compiler.OPTIMISATION:
-        # A full -O2 build supersedes a degraded entry of the same description.
-        cache.remove_entry(cache_dir, cache.cache_key(system, method, _key_backend(requested),
-                                                      compiler.FALLBACK_OPTIMISATION))
+        # A full -O2 build supersedes the degraded entries of the same description.
+        for level in compiler.DEGRADED_LEVELS:
+            cache.remove_entry(cache_dir, cache.cache_key(system, method,
+                                                          _key_backend(requested), level))
     notes = [n for n in (compiled.note, note, stored_note) if n]
     seconds['total'] = time.perf_counter() - start
     return _report(status, '; '.join(notes), 'c', method, seconds, compiled, key, chosen,

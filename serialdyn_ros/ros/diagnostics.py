@@ -4,7 +4,10 @@ Build ``dynamics_node``'s ``/diagnostics`` statuses: model, joint states, contro
 ==============  ======================================================================
 Status          Level
 ==============  ======================================================================
-model           WARN after a failed reload (the previous model runs on)
+model           WARN after a failed reload (the previous model runs on) or when the
+                library was built below -O2 (the message says why: "built at -O0
+                because -O2 exceeded 120 s"; a background -O2 build was started, the
+                next reload uses it)
 joint_states    ERROR waiting for / stale actuated joints; WARN never-received modal
                 coordinates, messages without velocity, skipped messages or joints set
                 by conflicting publishers (more than one source switch in the period)
@@ -97,8 +100,14 @@ class Diagnostics:
     def _model_status(self, rt) -> DiagnosticStatus:
         s = self.status
         failed = s.last_reload_message.startswith('reload failed')
-        level = DiagnosticStatus.WARN if failed else DiagnosticStatus.OK
-        return self._status(rt, 'model', level, f'model {rt.system.name!r} loaded', {
+        report = rt.report
+        level = DiagnosticStatus.WARN if failed or report.degraded else DiagnosticStatus.OK
+        message = f'model {rt.system.name!r} loaded'
+        if report.degraded:
+            message += f'; {report.compile_note or "built below " + report.optimisation}'
+        return self._status(rt, 'model', level, message, {
+            'optimisation': report.optimisation,
+            'target_flags': ' '.join(report.target_flags), 'build_note': report.compile_note,
             'coordinates': ','.join(rt.coordinates), 'backend': rt.model.backend,
             'load_seconds': rt.load_seconds, 'derivation_seconds': rt.derivation_seconds,
             'description_sha256': rt.description_hash, 'reloads': s.reloads,

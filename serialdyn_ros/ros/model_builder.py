@@ -13,6 +13,11 @@ for a robot description from its topic:
    ``should_stop()`` (a shutdown) kills the child at once and ``timeout`` seconds kill it
    with a :class:`~serialdyn_ros.core.build_worker.BuildTimeout` naming the parameter.
 
+A library built below ``-O2`` (the compile exceeded its timeout) is logged as a warning
+with the compiler's note, and a background ``-O2`` build is started
+(:func:`serialdyn_ros.core.build_worker.upgrade_if_degraded`): the running node keeps the
+degraded library until its next ``~/reload`` or restart, which loads the upgraded entry.
+
 Without a working C compiler nothing can be handed over from a child, and the model is
 built in this process (with a warning: it then blocks the calling thread).
 """
@@ -69,6 +74,7 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
         if found is not None:
             logger.info(f'{what}: {system.name!r} loaded from the model cache in '
                         f'{found.report.seconds["load"] * 1e3:.0f} ms')
+            warn_degraded(found.report, system, document, cache_dir, logger, what)
             return found
     start = time.monotonic()
     limit = f'{timeout_parameter} = {timeout:g} s' if timeout > 0 else 'no time limit'
@@ -109,4 +115,21 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
         return pipeline.build_model(system, cache_dir=cache_dir or None, progress=progress)
     logger.info(f'{what}: {system.name!r} built in {time.monotonic() - start:.1f} s '
                 f'({"; ".join(ended)}; cache: {built.report.cache_status})')
+    warn_degraded(built.report, system, document, cache_dir, logger, what)
     return built
+
+
+def warn_degraded(report: pipeline.BuildReport, system: System, document: Mapping[Any, Any],
+                  cache_dir: str, logger: Any, what: str = 'model') -> None:
+    """
+    Log a warning when the library was built below ``-O2`` (and start the background upgrade).
+
+    The line is the build's own note ("built at -O0 because -O2 exceeded 120 s") and what
+    happens next (:func:`serialdyn_ros.core.build_worker.upgrade_if_degraded`); the running
+    node keeps the degraded library until its next reload or restart.
+    """
+    if not report.degraded:
+        return
+    upgrade = build_worker.upgrade_if_degraded(report, system, document, cache_dir or None)
+    logger.warning(f'{what}: {system.name!r}: {report.compile_note or report.cache_note}'
+                   f'{upgrade}')

@@ -113,6 +113,8 @@ class ModelService:
                 'backend': rt.model.backend,
                 'cache_status': rt.cache_status,
                 'cache_note': rt.cache_note,
+                'optimisation': rt.report.optimisation,
+                'compile_note': rt.report.compile_note,
                 'build_seconds': rt.build_seconds,
                 'derivation_seconds': rt.derivation_seconds,
                 'load_seconds': rt.load_seconds,

@@ -176,7 +176,7 @@ def load_library_bytes(data: bytes) -> SharedLibrary:
 def compiler_works() -> bool:
     """Return True when a C library compiles, loads and computes right here."""
     source = codegen.GeneratedSource(
-        '#include <math.h>\n#if !defined(SD_PART) || SD_PART != 2\n'
+        '#include <math.h>\n#if !defined(SD_PART) || SD_PART <= 1\n'
         'void sd_probe(const double *x, double *y)'
         '{ y[0] = sin(x[0]) + sqrt(x[1]); }\n#endif\n', None)
     try:
