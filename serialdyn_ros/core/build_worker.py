@@ -304,6 +304,9 @@ def upgrade_if_degraded(report, system, document: Optional[Mapping[Any, Any]],
     if not report.degraded or not cache_dir or report.cache_status not in (
             'hit', 'stored', 'rebuilt', 'kept'):
         return ''
+    if getattr(report, 'route', 'expanded') != 'expanded':
+        return (f'; no background upgrade for route {report.route!r} (`serialdyn cache '
+                f'clear` and a rebuild retry {compiler.OPTIMISATION})')
     key = cache.cache_key(system, method, 'c', compiler.OPTIMISATION)
     running = upgrade_running(cache_dir, key)
     if running:
