@@ -35,7 +35,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -77,12 +77,22 @@ def _write_record(key: str, record: Dict[str, Any]) -> None:
 
 
 # -- the child: one build --------------------------------------------------------------------
-def build_one(name: str, cache_dir: str, method: str) -> int:
+def extra_routes() -> List[str]:
+    """Return the evaluation routes besides ``expanded`` that the pipeline offers."""
+    try:
+        from serialdyn_ros.core.route_choice import ROUTES
+    except ImportError:
+        return []
+    return [r for r in ROUTES if r not in ('expanded', 'auto')]
+
+
+def build_one(name: str, cache_dir: str, method: str, route: str = 'expanded') -> int:
     """Build (or find) ``name`` in ``cache_dir``; print one JSON line with the report."""
     from serialdyn_ros.core.pipeline import build_model
 
     system = scale_systems.load(name)
-    built = build_model(system, method=method, cache_dir=cache_dir, backend='c')
+    options = {} if route == 'expanded' else {'route': route}
+    built = build_model(system, method=method, cache_dir=cache_dir, backend='c', **options)
     report = built.report.to_json()
     report['size'] = built.model.size
     entry = Path(cache_dir) / built.report.cache_key
@@ -95,10 +105,11 @@ def build_one(name: str, cache_dir: str, method: str) -> int:
     return 0
 
 
-def build_in_child(name: str, cache_dir: str, method: str, timeout: float) -> Dict[str, Any]:
+def build_in_child(name: str, cache_dir: str, method: str, timeout: float,
+                   route: str = 'expanded') -> Dict[str, Any]:
     """Run :func:`build_one` niced in a child with a time limit; return its report or why not."""
     cmd = ['nice', '-n', '10', sys.executable, '-m', 'bench.bench_scale', '--build-one', name,
-           '--cache', cache_dir, '--method', method]
+           '--cache', cache_dir, '--method', method, '--route', route]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(common.ROOT)] + [p for p in os.environ.get('PYTHONPATH', '').split(os.pathsep)
                               if p]))
@@ -232,27 +243,6 @@ def fit_exponent(sizes: List[int], values: List[float]) -> Optional[float]:
 
 
 # -- the table -------------------------------------------------------------------------------
-def _extra_routes() -> Dict[str, Any]:
-    """Return {column: function(system, cache_dir, quick) -> (model, report)} of other routes.
-
-    The composed-at-evaluation route (``bench/bench_composed.py``) and the recursive code
-    generation (``bench/bench_recursive.py``) join the table when their modules provide
-    ``scale_route``.
-    """
-    import importlib
-
-    routes = {}
-    for column, module in (('composed at evaluation', 'bench.bench_composed'),
-                           ('recursive codegen', 'bench.bench_recursive')):
-        try:
-            found = importlib.import_module(module)
-        except ImportError:
-            continue
-        if hasattr(found, 'scale_route'):
-            routes[column] = found.scale_route
-    return routes
-
-
 def measure(name: str, cache_dir: str, timeout: float, quick: bool,
             method: str = 'composed') -> Dict[str, Any]:
     """Build (child), load, check and time one system; return its figures."""
@@ -268,6 +258,9 @@ def measure(name: str, cache_dir: str, timeout: float, quick: bool,
         row['error'] = built['error']
         row['load'] = built.get('load')
         print(f'   {built["error"]}', flush=True)
+        for route in extra_routes():
+            row.setdefault('routes', {})[route] = _other_route(
+                name, system, cache_dir, timeout, quick, method, route)
         return row
     record = _read_records().get(built['cache_key'], {})
     stored = built.get('stored_seconds') or built['seconds']
@@ -289,25 +282,47 @@ def measure(name: str, cache_dir: str, timeout: float, quick: bool,
     row['timing_load'] = os.getloadavg()
     row.update(time_system(system, model, quick))
     row['timing_load'] = [row['timing_load'], os.getloadavg()]
-    for column, route in _extra_routes().items():
-        try:
-            other, _ = route(system, cache_dir, quick)
-            agreement(system, other)
-            data = other.create_data()
-            rng = np.random.default_rng(0)
-            n = row['n']
-            q, qd, qdd = rng.uniform(-1.5, 1.5, n), rng.normal(size=n), rng.normal(size=n)
-            mcg, _ = pin_timers(system, q, qd, qdd)
-            t_other, t_mcg = common.best_of(
-                5 if quick else 31,
-                common.per_call(lambda: other.evaluate(q, qd, qdd, out=data), 100 if quick
-                                else 500), common.per_call(mcg, 100 if quick else 500))
-            row.setdefault('routes', {})[column] = t_other / t_mcg
-        except Exception as error:  # noqa: BLE001 - a route that fails is reported, not fatal
-            row.setdefault('routes', {})[column] = f'failed: {error}'[:80]
+    for route in extra_routes():
+        row.setdefault('routes', {})[route] = _other_route(name, system, cache_dir, timeout,
+                                                           quick, method, route)
     print(f'   {row["optimisation"]}, cold {row["cold"]["total"]:.1f} s, ours/MCG '
           f'{row["ours"] / row["mcg"]:.2f}, agreement {row["agreement"]:.1e}', flush=True)
     return row
+
+
+def _other_route(name: str, system, cache_dir: str, timeout: float, quick: bool,
+                 method: str, route: str) -> Dict[str, Any]:
+    """Build, check and time ``route``; return {cold, ratio} or {error}."""
+    from serialdyn_ros.core.pipeline import load_model
+
+    built = build_in_child(name, cache_dir, method, timeout, route)
+    if 'error' in built:
+        return {'error': built['error']}
+    stored = built.get('stored_seconds') or built['seconds']
+    cold = sum(float(stored.get(k, 0.0)) for k in ('derive', 'generate', 'compile'))
+    loaded = load_model(system, method=method, cache_dir=cache_dir, route=route)
+    if loaded is None or loaded.report.route != route:
+        return {'error': f'not used: {built.get("route_note", "")}'[:60]}
+    model = loaded.model
+    agreement(system, model)
+    n = model.size
+    rng = np.random.default_rng(0)
+    q, qd, qdd = rng.uniform(-1.5, 1.5, n), rng.normal(size=n), rng.normal(size=n)
+    mcg, _ = pin_timers(system, q, qd, qdd)
+    data = model.create_data()
+    calls, rounds = (100, 5) if quick else (500, 31)
+    ours, t_mcg = common.best_of(
+        rounds, common.per_call(lambda: model.evaluate(q, qd, qdd, out=data), calls),
+        common.per_call(mcg, calls))
+    return {'cold': cold, 'ratio': ours / t_mcg, 'level': built['optimisation']}
+
+
+def _route_text(figures: Optional[Dict[str, Any]]) -> str:
+    if not figures:
+        return '-'
+    if 'error' in figures:
+        return figures['error']
+    return f'{figures["ratio"]:.2f} ({figures["cold"]:.1f} s, {figures["level"]})'
 
 
 def _load_text(load) -> str:
@@ -316,19 +331,30 @@ def _load_text(load) -> str:
     return '–'.join(f'{values[0]:.1f}' for values in load)
 
 
+def _best(row: Dict[str, Any]) -> Tuple[Optional[float], str]:
+    """Return the best per-state ratio to MCG over the routes of a row, and its route."""
+    ratios = [] if 'error' in row else [(row['ours'] / row['mcg'], 'expanded')]
+    ratios += [(f['ratio'], route) for route, f in row.get('routes', {}).items()
+               if 'ratio' in f]
+    return min(ratios) if ratios else (None, '')
+
+
+def _ratio_text(row: Dict[str, Any]) -> str:
+    ratio, route = _best(row)
+    return f'{row["label"]} {ratio:.2f} ({route})'
+
+
 def _targets(rows: List[Dict[str, Any]], exponents: Dict[str, Optional[float]]) -> List[str]:
     """Return the issue's targets, each marked met or NOT met, with the reason."""
     built = [r for r in rows if 'error' not in r]
     out = []
-    small = [r for r in built if r['name'] in ('case51', 'mobile_ur5')]
-    worst = [f'{r["label"]} {r["ours"] / r["mcg"]:.2f}' for r in small
-             if r['ours'] / r['mcg'] > 0.5]
-    out.append('per state ≤ 0.5× MCG at 6 and 9 DOF: ' + (
+    small = [r for r in rows if r['name'] in ('case51', 'mobile_ur5') and _best(r)[0]]
+    worst = [_ratio_text(r) for r in small if _best(r)[0] > 0.5]
+    out.append('per state ≤ 0.5× MCG at 6 and 9 DOF (best route): ' + (
         'met' if small and not worst else 'NOT met (' + ', '.join(worst or ['not built']) + ')'))
-    worst = [f'{r["label"]} {r["ours"] / r["mcg"]:.2f}' for r in built
-             if r['ours'] / r['mcg'] > 1.0]
-    missing = [r['label'] for r in rows if 'error' in r]
-    out.append('per state ≤ 1.0× MCG on every system up to 18 DOF: ' + (
+    worst = [_ratio_text(r) for r in rows if _best(r)[0] and _best(r)[0] > 1.0]
+    missing = [r['label'] for r in rows if _best(r)[0] is None]
+    out.append('per state ≤ 1.0× MCG on every system up to 18 DOF (best route): ' + (
         'met' if not worst and not missing else 'NOT met (' + ', '.join(
             worst + [f'{m} not built' for m in missing]) + ')'))
     slow = []
@@ -369,9 +395,10 @@ def _targets(rows: List[Dict[str, Any]], exponents: Dict[str, Optional[float]]) 
 def render(rows: List[Dict[str, Any]], timeout: float) -> str:
     """Return the Markdown body of the scale section."""
     routes = sorted({c for r in rows for c in r.get('routes', {})})
+    columns = [f'{c} route: ours / MCG (cold)' for c in routes]
     header = ('system', 'N', 'level', 'ours', 'ours / MCG', 'ours / (MCG + rnea)',
               'batch vs loop', 'batch vs rneaInParallel', 'cold [s] (derive/gen/compile)',
-              'warm [ms]', 'C [kB]', 'load: build; timing', *routes)
+              'warm [ms]', 'C [kB]', 'load: build; timing', *columns)
     table_rows = []
     for r in rows:
         if 'error' in r:
@@ -390,9 +417,7 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
             f'{cold["compile"]:.1f})', f'{r["warm"] * 1e3:.0f}',
             f'{r["source_bytes"] / 1e3:.0f}',
             f'{_load_text(r["build_load"])}; {_load_text(r["timing_load"])}',
-            *(r.get('routes', {}).get(c, '-') if isinstance(r.get('routes', {}).get(c), str)
-              else f'{r["routes"][c]:.2f}' if c in r.get('routes', {}) else '-'
-              for c in routes)))
+            *(_route_text(r.get('routes', {}).get(c)) for c in routes)))
     built = [r for r in rows if 'error' not in r]
     sizes = [r['n'] for r in built]
     exponents = {
@@ -427,7 +452,10 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
             'machine\'s 1-minute load average before and after the build, and around the '
             'timing ("-": the entry was built by an earlier run that did not record it).  '
             '"(fallback)": -O2 exceeded the compile timeout, the level shown was used and '
-            'reported; a background -O2 build then replaces the entry.',
+            'reported; a background -O2 build then replaces the entry.  "ours" is the '
+            'default (expanded) route; a route column is another evaluation route of the '
+            'pipeline (`build_model(route=...)`), built, checked against Pinocchio and timed '
+            'the same way.',
             '', 'Systems (`bench/scale_systems.py`, URDF chains from example-robot-data):',
             *[f'- {label}: {what}' for label, what in scale_systems.SYSTEMS.values()]]
     return '\n'.join(body)
@@ -445,12 +473,13 @@ def main(argv=None) -> int:
                         help='model cache (default: the user cache, reused across runs)')
     parser.add_argument('--method', default='composed', choices=['composed', 'direct'])
     parser.add_argument('--build-one', default=None, help=argparse.SUPPRESS)
+    parser.add_argument('--route', default='expanded', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     from serialdyn_ros.core.cache import default_cache_dir
 
     cache_dir = args.cache or default_cache_dir()
     if args.build_one:
-        return build_one(args.build_one, cache_dir, args.method)
+        return build_one(args.build_one, cache_dir, args.method, args.route)
     rows = [measure(name, cache_dir, args.timeout, args.quick, args.method)
             for name in args.systems]
     text = render(rows, args.timeout)
