@@ -119,6 +119,7 @@ def test_fallback_is_logged_on_diagnostics_and_upgraded_in_the_background(tmp_pa
 
     doc, system, root, degraded, report = _degraded(tmp_path, monkeypatch, 1.375)
     reference = _numbers(degraded)
+    assert [e['optimisation'] for e in cache.list_entries(root)] == ['-O0']
     status, levels, values = _diagnostics(report, system)
     assert status.level == levels.WARN
     assert 'built at -O0 because -O2 exceeded' in status.message, status.message
@@ -148,6 +149,7 @@ def test_fallback_is_logged_on_diagnostics_and_upgraded_in_the_background(tmp_pa
     assert found.manifest['compile']['optimisation'] == '-O2'
     assert found.manifest['compile']['note'] == ''
     assert not [p for p in Path(root).iterdir() if p.name.startswith(('.tmp-', '.trash-'))]
+    assert [e['optimisation'] for e in cache.list_entries(root)] == ['-O2']
     again = load_model(system, cache_dir=root)
     assert again.report.optimisation == '-O2' and not again.report.degraded
     np.testing.assert_allclose(_numbers(again.model), reference, rtol=1e-12, atol=1e-12)

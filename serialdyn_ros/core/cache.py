@@ -395,7 +395,8 @@ def list_entries(cache_dir: Optional[str] = None) -> List[Dict[str, Any]]:
     Return one dictionary per entry of the cache.
 
     Keys: key, path, valid, note, bytes, and from the manifest (when readable) system,
-    method, backend, created, coordinates.
+    method, backend, created, coordinates, optimisation (the level the library was built
+    at: ``-O0`` after a fallback).
     """
     root = cache_dir or default_cache_dir()
     if not os.path.isdir(root):
@@ -414,7 +415,8 @@ def list_entries(cache_dir: Optional[str] = None) -> List[Dict[str, Any]]:
                          'method': str(info.get('method', '')),
                          'backend': str(doc.get('backend', '')),
                          'created': str(doc.get('created', '')),
-                         'coordinates': len(info.get('coordinates', []))})
+                         'coordinates': len(info.get('coordinates', [])),
+                         'optimisation': str(doc['compile']['optimisation'])})
         except (CacheError, OSError) as exc:
             item.update({'valid': False, 'note': str(exc)})
         out.append(item)
@@ -455,7 +457,7 @@ def cli_list(cache_dir: Optional[str] = None) -> int:
         if item['valid']:
             print(f"{item['key'][:16]}  {item['system']:<24} {item['method']:<9} "
                   f"{item['backend']:<4} N={item['coordinates']:<3} {item['bytes']:>9} B  "
-                  f"{item['created']}")
+                  f"{item['optimisation']:<4} {item['created']}")
         else:
             print(f"{item['key'][:16]}  invalid: {item['note']}")
     return 0
