@@ -146,62 +146,74 @@ class Assembly:
 
     # -- each arm's own terms ------------------------------------------------------------
     def _leaves(self, large: ArmModel, small: ArmModel, level: int) -> None:
+        """
+        Stage each arm's own terms in outlined groups (one C function each).
+
+        Groups: the large arm's pose, mass and gravity terms; the small arm's moments and
+        mass; then (``velocity``) each arm's derivatives.  A kernel calls only the groups
+        its outputs need.
+        """
         nL, nS = self.nL, self.nS
-        velocity = level >= 3
         mom = arm_moments(small)
-        mats: Dict[str, se.DenseMatrix] = {}
-        mats['VL'] = se.Matrix([[self.tr(large.gravity_potential(GRAVITY))]])
-        mats['o'] = self._tm(large.mount[0:3, 3])
-        mats['R'] = self._tm(large.mount[0:3, 0:3])
-        mats['m'] = se.Matrix([[self.tr(mom.mass)]])
-        mats['p'] = self._tm(mom.first)
+        groups: List[Dict[str, se.DenseMatrix]] = [{}, {}, {}, {}]
+        large_mass, small_mass, large_velocity, small_velocity = groups
+        large_mass['VL'] = se.Matrix([[self.tr(large.gravity_potential(GRAVITY))]])
+        large_mass['o'] = self._tm(large.mount[0:3, 3])
+        large_mass['R'] = self._tm(large.mount[0:3, 0:3])
+        small_mass['m'] = se.Matrix([[self.tr(mom.mass)]])
+        small_mass['p'] = self._tm(mom.first)
         if level >= 1:
-            mats['LM'] = self._tm(large.M)
-        if level < 2:
-            self._stage_leaves(mats)
-            return
-        mount = mount_derivatives(large)
-
-        def own(prefix: str, arm: ArmModel) -> None:
-            mats[prefix + 'M'] = self._tm(arm.M)
-            if velocity:
-                for i, x in enumerate(arm.q):
-                    mats[f'{prefix}D{i}'] = self._tm(arm.M.diff(x))
-
-        own('L', large)
-        own('S', small)
-        mats['GL'] = self._tm(large.gravity_vector(GRAVITY))
-        for k in range(nL):
-            mats[f'o{k}'] = self._tm(mount.origin[k])
-            mats[f'R{k}'] = self._tm(mount.rotation[k])
-            if velocity:
+            large_mass['LM'] = self._tm(large.M)
+        if level >= 2:
+            self._mass_leaves(large, small, mom, large_mass, small_mass)
+        if level >= 3:
+            mount = mount_derivatives(large)
+            for i, x in enumerate(large.q):
+                large_velocity[f'LD{i}'] = self._tm(large.M.diff(x))
+            for i, x in enumerate(small.q):
+                small_velocity[f'SD{i}'] = self._tm(small.M.diff(x))
+            for k in range(nL):
                 for a in range(k, nL):
-                    mats[f'o{k}_{a}'] = self._tm(mount.origin2[k][a])
-                    mats[f'R{k}_{a}'] = self._tm(mount.rotation2[k][a])
-        mats['Sigma'] = self._tm(mom.second)
-        for j in range(nS):
-            mats[f'P{j}'] = self._tm(mom.first_jacobian[:, j])
-            mats[f'Q{j}'] = self._tm(mom.mixed[j])
-            if velocity:
+                    large_velocity[f'o{k}_{a}'] = self._tm(mount.origin2[k][a])
+                    large_velocity[f'R{k}_{a}'] = self._tm(mount.rotation2[k][a])
+            for j in range(nS):
                 for b in range(nS):
                     if b >= j:
-                        mats[f'P{j}_{b}'] = self._tm(mom.first_hessian[b][:, j])
-                    mats[f'Q{j}_{b}'] = self._tm(mom.mixed_derivatives[b][j])
-        if self.rotating:
-            xi = velocity_gram(small)
-            for i in range(nS):
-                for j in range(i, nS):
-                    mats[f'X{i}_{j}'] = self._tm(xi[i][j])
-                    if velocity:
+                        small_velocity[f'P{j}_{b}'] = self._tm(mom.first_hessian[b][:, j])
+                    small_velocity[f'Q{j}_{b}'] = self._tm(mom.mixed_derivatives[b][j])
+            if self.rotating:
+                xi = small.derived.get('velocity_gram', lambda: velocity_gram(small))
+                for i in range(nS):
+                    for j in range(i, nS):
                         for b, x in enumerate(small.q):
-                            mats[f'X{i}_{j}_{b}'] = self._tm(xi[i][j].diff(x))
-        self._stage_leaves(mats)
-
-    def _stage_leaves(self, mats: Dict[str, se.DenseMatrix]) -> None:
-        keys = list(mats)
-        staged = self.program.matrices([mats[k] for k in keys])
-        self.leaf = dict(zip(keys, staged))
+                            small_velocity[f'X{i}_{j}_{b}'] = self._tm(xi[i][j].diff(x))
+        self.leaf: Dict[str, se.DenseMatrix] = {}
+        for group in groups:
+            if group:
+                keys = list(group)
+                staged = self.program.matrices([group[k] for k in keys], outline=True)
+                self.leaf.update(zip(keys, staged))
         self.m = self.leaf['m'][0, 0]
+
+    def _mass_leaves(self, large: ArmModel, small: ArmModel, mom,
+                     large_mass: Dict[str, se.DenseMatrix],
+                     small_mass: Dict[str, se.DenseMatrix]) -> None:
+        """Add what M and G need: the mount's derivatives, the moments, the arms' own M."""
+        mount = mount_derivatives(large)
+        large_mass['GL'] = self._tm(large.gravity_vector(GRAVITY))
+        for k in range(self.nL):
+            large_mass[f'o{k}'] = self._tm(mount.origin[k])
+            large_mass[f'R{k}'] = self._tm(mount.rotation[k])
+        small_mass['SM'] = self._tm(small.M)
+        small_mass['Sigma'] = self._tm(mom.second)
+        for j in range(self.nS):
+            small_mass[f'P{j}'] = self._tm(mom.first_jacobian[:, j])
+            small_mass[f'Q{j}'] = self._tm(mom.mixed[j])
+        if self.rotating:
+            xi = small.derived.get('velocity_gram', lambda: velocity_gram(small))
+            for i in range(self.nS):
+                for j in range(i, self.nS):
+                    small_mass[f'X{i}_{j}'] = self._tm(xi[i][j])
 
     def o_k(self, k: int) -> se.DenseMatrix:
         return self.leaf[f'o{k}']

@@ -15,8 +15,13 @@ Name                Meaning
 ==================  =================================================================
 ``names``           input symbol -> C text (``q[2]``, ``p[7]``), see
                     :func:`serialdyn_ros.core.codegen._fresh_inputs`
-``stage(exprs)``    the expressions as named scalars ``s<k>`` (in order)
-``emit(outputs)``   C statements: every stage, then ``lvalue = expr;`` per output
+``stage(exprs)``    the expressions as named scalars ``s<k>`` (in order); with
+                    ``outline=True`` they are computed by a ``noinline`` function of
+                    their own into the workspace ``w`` (bounded compile time per
+                    function, shared by every kernel)
+``functions()``     the C definitions of the outlined stages (printed once)
+``emit(outputs)``   C statements: the calls and inline stages the outputs depend on
+                    (nothing else), then ``lvalue = expr;`` per output
 ==================  =================================================================
 """
 
@@ -39,18 +44,41 @@ def _trivial(expr: se.Basic) -> bool:
     return expr.is_Number or expr.is_Symbol
 
 
+class _Stage:
+    """One stage: its (symbol, expression) items; outlined stages live in a function."""
+
+    def __init__(self, items: List[Tuple[se.Basic, se.Basic]], function: str) -> None:
+        self.items = items
+        self.function = function            # '' for a stage printed inline
+        self.symbols = {sym for sym, _ in items}
+
+
 class Program:
     """Record named intermediate scalars and print them as straight-line C."""
 
-    def __init__(self, names: Mapping[se.Basic, str]) -> None:
+    def __init__(self, names: Mapping[se.Basic, str], prefix: str = 'sd_stage') -> None:
         """Start with the input symbols ``names`` (symbol -> C text)."""
         self._inputs = dict(names)
-        self._stages: List[List[Tuple[se.Basic, se.Basic]]] = []
+        self._stages: List[_Stage] = []
         self._count = 0
         self._cnames: Dict[se.Basic, str] = {}
+        self._workspace = 0                 # outlined results live in w[0 .. workspace)
+        self._prefix = prefix
+        self._owner: Dict[se.Basic, _Stage] = {}
 
-    def stage(self, exprs: Sequence[se.Basic]) -> List[se.Basic]:
-        """Return the expressions as named scalars (numbers and symbols unchanged)."""
+    @property
+    def workspace(self) -> int:
+        """Return the number of doubles the outlined stages write (``w``)."""
+        return self._workspace
+
+    def stage(self, exprs: Sequence[se.Basic], outline: bool = False) -> List[se.Basic]:
+        """
+        Return the expressions as named scalars (numbers and symbols unchanged).
+
+        An ``outline`` stage becomes a function of its own (``noinline``: each function
+        stays small enough to compile in bounded time, and is shared by every kernel that
+        needs it); its expressions may use only the inputs and earlier outlined stages.
+        """
         items: List[Tuple[se.Basic, se.Basic]] = []
         seen: Dict[se.Basic, se.Basic] = {}
         out = []
@@ -62,23 +90,38 @@ class Program:
             found = seen.get(expr)
             if found is None:
                 found = se.Dummy(f's{self._count}')
-                self._cnames[found] = f's{self._count}'
+                if outline:
+                    self._cnames[found] = f'w[{self._workspace}]'
+                    self._workspace += 1
+                else:
+                    self._cnames[found] = f's{self._count}'
                 self._count += 1
                 seen[expr] = found
                 items.append((found, expr))
             out.append(found)
         if items:
-            self._stages.append(items)
+            function = f'{self._prefix}{len(self._stages)}' if outline else ''
+            stage = _Stage(items, function)
+            if outline:
+                for _, expr in items:
+                    for sym in expr.free_symbols:
+                        owner = self._owner.get(sym)
+                        if owner is not None and not owner.function:
+                            raise ValueError('an outlined stage uses an inline stage')
+            for sym, _ in items:
+                self._owner[sym] = stage
+            self._stages.append(stage)
         return out
 
-    def matrix(self, m: se.DenseMatrix) -> se.DenseMatrix:
+    def matrix(self, m: se.DenseMatrix, outline: bool = False) -> se.DenseMatrix:
         """Return ``m`` with its entries staged (one stage)."""
-        return self.matrices([m])[0]
+        return self.matrices([m], outline)[0]
 
-    def matrices(self, ms: Sequence[se.DenseMatrix]) -> List[se.DenseMatrix]:
+    def matrices(self, ms: Sequence[se.DenseMatrix],
+                 outline: bool = False) -> List[se.DenseMatrix]:
         """Return the matrices with all their entries staged together (one stage)."""
         flat = [e for m in ms for row in m.tolist() for e in row]
-        staged = self.stage(flat)
+        staged = self.stage(flat, outline)
         out, start = [], 0
         for m in ms:
             count = m.rows * m.cols
@@ -86,32 +129,85 @@ class Program:
             start += count
         return out
 
-    def emit(self, outputs: Sequence[Tuple[str, se.Basic]], vector: bool = False,
-             indent: str = '    ') -> List[str]:
-        """Return the C statements of every stage, then ``lvalue = expr;`` per output."""
-        real = 'vd' if vector else 'double'
-        widen = 'ZV + ' if vector else ''
-        printer = Printer(self._inputs, vector)
+    def _lines(self, exprs: Sequence[se.Basic], lvalues: Sequence[str], printer: Printer,
+               indent: str, temporary: List[int]) -> List[str]:
+        """Return CSE'd C assignments ``lvalue = expr;`` (temporaries ``c<k>``)."""
         lines: List[str] = []
-        temporary = 0
-        groups = [(items, None) for items in self._stages] + [(None, outputs)]
-        for items, final in groups:
-            exprs = [e for _, e in items] if items is not None else [
-                _basic(e) for _, e in final]
-            if not exprs:
+        if not exprs:
+            return lines
+        replacements, reduced = se.cse(list(exprs))
+        for sym, value in replacements:
+            name = f'c{temporary[0]}'
+            temporary[0] += 1
+            lines.append(f'{indent}const double {name} = {printer(value)};')
+            printer.names[sym] = name
+        for lvalue, value in zip(lvalues, reduced):
+            lines.append(f'{indent}{lvalue} = {printer(value)};')
+        return lines
+
+    def functions(self) -> List[str]:
+        """Return the C definitions of the outlined stages (print them once, first)."""
+        out = []
+        for stage in self._stages:
+            if not stage.function:
                 continue
-            replacements, reduced = se.cse(exprs)
-            for sym, value in replacements:
-                name = f'c{temporary}'
-                temporary += 1
-                lines.append(f'{indent}const {real} {name} = {widen}{printer(value)};')
-                printer.names[sym] = name
-            if items is not None:
-                for (sym, _), value in zip(items, reduced):
-                    cname = self._cnames[sym]
-                    lines.append(f'{indent}const {real} {cname} = {widen}{printer(value)};')
-                    printer.names[sym] = cname
-            else:
-                for (lvalue, _), value in zip(final, reduced):
-                    lines.append(f'{indent}{lvalue} = {widen}{printer(value)};')
+            names = dict(self._inputs)
+            names.update({sym: self._cnames[sym] for st in self._stages if st.function
+                          for sym in st.symbols})
+            printer = Printer(names)
+            out.append(f'static __attribute__((noinline)) void {stage.function}('
+                       'const double *q, const double *qd, const double *p, double *w)\n{')
+            out.append('    (void)q; (void)qd; (void)p;')
+            out += self._lines([e for _, e in stage.items],
+                               [self._cnames[sym] for sym, _ in stage.items], printer,
+                               '    ', [0])
+            out.append('}\n')
+        return out
+
+    def _needed(self, outputs: Sequence[se.Basic]):
+        """Return (the inline symbols needed by ``outputs``, the outlined stages needed)."""
+        needed, stages = set(), set()
+        frontier = [sym for e in outputs for sym in e.free_symbols]
+        while frontier:
+            sym = frontier.pop()
+            stage = self._owner.get(sym)
+            if stage is None:
+                continue
+            if stage.function:
+                if stage.function not in stages:
+                    stages.add(stage.function)
+                    frontier += [x for _, e in stage.items for x in e.free_symbols]
+            elif sym not in needed:
+                needed.add(sym)
+                frontier += list(dict(stage.items)[sym].free_symbols)
+        return needed, stages
+
+    def emit(self, outputs: Sequence[Tuple[str, se.Basic]], indent: str = '    ',
+             qd: str = 'qd') -> List[str]:
+        """
+        Return the C statements that compute ``outputs`` (``lvalue = expr;`` each).
+
+        Only the stages the outputs depend on are printed or called; ``qd`` is the C text
+        passed as the outlined functions' velocity argument (``NULL`` where there is none).
+        """
+        final = [_basic(e) for _, e in outputs]
+        needed, functions = self._needed(final)
+        printer = Printer(dict(self._inputs))
+        lines: List[str] = []
+        if functions:
+            lines.append(f'{indent}double w[{max(self._workspace, 1)}];')
+        temporary = [0]
+        for stage in self._stages:
+            if stage.function:
+                if stage.function in functions:
+                    lines.append(f'{indent}{stage.function}(q, {qd}, p, w);')
+                    printer.names.update({sym: self._cnames[sym] for sym in stage.symbols})
+                continue
+            items = [(sym, e) for sym, e in stage.items if sym in needed]
+            lines += self._lines([e for _, e in items],
+                                 [f'const double {self._cnames[sym]}' for sym, _ in items],
+                                 printer, indent, temporary)
+            printer.names.update({sym: self._cnames[sym] for sym, _ in items})
+        lines += self._lines(final, [lvalue for lvalue, _ in outputs], printer, indent,
+                             temporary)
         return lines
