@@ -259,7 +259,7 @@ class Assembly:
         if self.rotating:
             names.append('Dm')
             mats.append(R.T * R - se.eye(3))
-        self.mid = dict(zip(names, self.program.matrices(mats)))
+        self.mid = dict(zip(names, self.program.matrices(mats, outline=True)))
         mid, m = self.mid, self.m
         E = [[se.Integer(0)] * self.n for _ in range(self.n)]
         for k in range(nL):
@@ -332,7 +332,7 @@ class Assembly:
                     names.append(f'Xd{i}_{j}')
                     mats.append(_combine(((qS[b], self.dxi(i, j, b)) for b in range(nS)),
                                          3, 3))
-        V = dict(zip(names, self.program.matrices(mats)))
+        V = dict(zip(names, self.program.matrices(mats, outline=True)))
         v, Rd, pd, Qd = V['v'], V['Rd'], V['pd'], V['Qd']
         # Momenta and their derivatives (second stage).
         names = ['lam', 'Pi', 'mu', 'Psi']
@@ -355,7 +355,7 @@ class Assembly:
         if self.rotating:
             names.append('Dd')
             mats.append(Rd.T * R + R.T * Rd)
-        X = dict(zip(names, self.program.matrices(mats)))
+        X = dict(zip(names, self.program.matrices(mats, outline=True)))
         Ed = [[se.Integer(0)] * n for _ in range(n)]
         Wc = [[se.Integer(0)] * n for _ in range(n)]
         for k in range(nL):
@@ -396,7 +396,7 @@ class Assembly:
                  for k, j in upper]
         exprs += [Wc[a][b] + se.Add(*[self.own_derivative(a, b, i) * qd[i] for i in range(n)])
                   for a in range(n) for b in range(n)]
-        staged = self.program.stage(exprs)
+        staged = self.program.stage(exprs, outline=True)
         mdot = dict(zip(upper, staged[:len(upper)]))
         W = [staged[len(upper) + a * n:len(upper) + (a + 1) * n] for a in range(n)]
         half = se.Rational(1, 2)

@@ -76,8 +76,8 @@ class Program:
         Return the expressions as named scalars (numbers and symbols unchanged).
 
         An ``outline`` stage becomes a function of its own (``noinline``: each function
-        stays small enough to compile in bounded time, and is shared by every kernel that
-        needs it); its expressions may use only the inputs and earlier outlined stages.
+        stays small enough to compile in bounded time, can go to its own translation unit,
+        and is shared by every kernel that needs it); outlined stages come first.
         """
         items: List[Tuple[se.Basic, se.Basic]] = []
         seen: Dict[se.Basic, se.Basic] = {}
@@ -102,12 +102,8 @@ class Program:
         if items:
             function = f'{self._prefix}{len(self._stages)}' if outline else ''
             stage = _Stage(items, function)
-            if outline:
-                for _, expr in items:
-                    for sym in expr.free_symbols:
-                        owner = self._owner.get(sym)
-                        if owner is not None and not owner.function:
-                            raise ValueError('an outlined stage uses an inline stage')
+            if outline and any(not st.function for st in self._stages):
+                raise ValueError('an outlined stage must not follow an inline stage')
             for sym, _ in items:
                 self._owner[sym] = stage
             self._stages.append(stage)
@@ -145,23 +141,28 @@ class Program:
             lines.append(f'{indent}{lvalue} = {printer(value)};')
         return lines
 
-    def functions(self) -> List[str]:
-        """Return the C definitions of the outlined stages (print them once, first)."""
+    def prototypes(self) -> List[str]:
+        """Return the C declarations of the outlined stages (each translation unit)."""
+        return [f'void {stage.function}(const double *q, const double *qd, const double *p, '
+                'double *w);' for stage in self._stages if stage.function]
+
+    def functions(self) -> List[Tuple[str, str]]:
+        """Return (name, C definition) of each outlined stage (external, ``noinline``)."""
+        names = dict(self._inputs)
+        names.update({sym: self._cnames[sym] for st in self._stages if st.function
+                      for sym in st.symbols})
         out = []
         for stage in self._stages:
             if not stage.function:
                 continue
-            names = dict(self._inputs)
-            names.update({sym: self._cnames[sym] for st in self._stages if st.function
-                          for sym in st.symbols})
-            printer = Printer(names)
-            out.append(f'static __attribute__((noinline)) void {stage.function}('
-                       'const double *q, const double *qd, const double *p, double *w)\n{')
-            out.append('    (void)q; (void)qd; (void)p;')
-            out += self._lines([e for _, e in stage.items],
-                               [self._cnames[sym] for sym, _ in stage.items], printer,
-                               '    ', [0])
-            out.append('}\n')
+            lines = [f'__attribute__((noinline)) void {stage.function}('
+                     'const double *q, const double *qd, const double *p, double *w)\n{',
+                     '    (void)q; (void)qd; (void)p;']
+            lines += self._lines([e for _, e in stage.items],
+                                 [self._cnames[sym] for sym, _ in stage.items],
+                                 Printer(names), '    ', [0])
+            lines.append('}\n')
+            out.append((stage.function, '\n'.join(lines)))
         return out
 
     def _needed(self, outputs: Sequence[se.Basic]):
