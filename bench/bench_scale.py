@@ -244,7 +244,7 @@ def fit_exponent(sizes: List[int], values: List[float]) -> Optional[float]:
 
 # -- the table -------------------------------------------------------------------------------
 def measure(name: str, cache_dir: str, timeout: float, quick: bool,
-            method: str = 'composed') -> Dict[str, Any]:
+            method: str = 'composed', routes: Optional[List[str]] = None) -> Dict[str, Any]:
     """Build (child), load, check and time one system; return its figures."""
     from serialdyn_ros.core.pipeline import load_model
 
@@ -258,7 +258,7 @@ def measure(name: str, cache_dir: str, timeout: float, quick: bool,
         row['error'] = built['error']
         row['load'] = built.get('load')
         print(f'   {built["error"]}', flush=True)
-        for route in extra_routes():
+        for route in (extra_routes() if routes is None else routes):
             row.setdefault('routes', {})[route] = _other_route(
                 name, system, cache_dir, timeout, quick, method, route)
         return row
@@ -282,7 +282,7 @@ def measure(name: str, cache_dir: str, timeout: float, quick: bool,
     row['timing_load'] = os.getloadavg()
     row.update(time_system(system, model, quick))
     row['timing_load'] = [row['timing_load'], os.getloadavg()]
-    for route in extra_routes():
+    for route in (extra_routes() if routes is None else routes):
         row.setdefault('routes', {})[route] = _other_route(name, system, cache_dir, timeout,
                                                            quick, method, route)
     print(f'   {row["optimisation"]}, cold {row["cold"]["total"]:.1f} s, ours/MCG '
@@ -472,6 +472,9 @@ def main(argv=None) -> int:
     parser.add_argument('--cache', default=None,
                         help='model cache (default: the user cache, reused across runs)')
     parser.add_argument('--method', default='composed', choices=['composed', 'direct'])
+    parser.add_argument('--routes', nargs='*', default=None,
+                        help='other evaluation routes to build and time (default: every one '
+                             'the pipeline offers besides expanded; none: just the flag)')
     parser.add_argument('--build-one', default=None, help=argparse.SUPPRESS)
     parser.add_argument('--route', default='expanded', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -480,7 +483,7 @@ def main(argv=None) -> int:
     cache_dir = args.cache or default_cache_dir()
     if args.build_one:
         return build_one(args.build_one, cache_dir, args.method, args.route)
-    rows = [measure(name, cache_dir, args.timeout, args.quick, args.method)
+    rows = [measure(name, cache_dir, args.timeout, args.quick, args.method, args.routes)
             for name in args.systems]
     text = render(rows, args.timeout)
     print(text)

@@ -71,7 +71,7 @@ def test_bench_scale_quick(tmp_path):
     """The scale benchmark builds (child, niced, time limit), checks and times case 5.1."""
     pytest.importorskip('pinocchio')
     stdout, output = _run('bench_scale.py', tmp_path, '--systems', 'case51', '--timeout',
-                          '300')
+                          '300', '--routes')           # no other route: keep it cheap
     assert '| system' in stdout and '| case 5.1' in stdout and 'Targets (issue 15)' in stdout
     text = output.read_text()
     assert '<!-- bench:scale begin -->' in text and '<!-- bench:scale end -->' in text
