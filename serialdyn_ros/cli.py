@@ -429,10 +429,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--backend', choices=('auto', 'c', 'llvm', 'lambda'), default='auto',
                    help='numeric backend (default auto: compiled C when the cache is used, '
                         'else the fastest JIT)')
-    p.add_argument('--route', choices=('expanded', 'composed', 'auto'), default='expanded',
+    p.add_argument('--route', choices=('expanded', 'composed', 'auto', 'recursive'),
+                   default='expanded',
                    help='evaluation route (c backend): the closed form of the whole chain '
                         '(default), each arm\'s own kernel with the coupling assembled at '
-                        'evaluation time, or auto (both built, the faster kept)')
+                        'evaluation time, auto (both built, the faster kept; a rigid system '
+                        'of 7+ coordinates takes recursive) or recursive (straight-line '
+                        'recursive algorithms, rigid chains, nothing derived)')
     p.add_argument('--cache-dir', default=cache_default,
                    help='model cache directory (default $SERIALDYN_CACHE_DIR, else the '
                         'user cache directory)')

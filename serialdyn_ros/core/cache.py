@@ -73,7 +73,8 @@ _CORE_DIR = os.path.dirname(os.path.abspath(__file__))
 CODE_FILES = ('arm.py', 'compose.py', 'direct.py', 'kinematics.py', 'modes.py', 'model.py',
               'symbolic.py', 'expressions.py', 'codegen.py', 'c_runtime.py', 'compiler.py',
               'model_info.py', os.path.join('backends', 'c.py'), 'compose_numeric.py',
-              'staged.py', os.path.join('backends', 'composed.py'))
+              'staged.py', os.path.join('backends', 'composed.py'), 'recursive.py',
+              os.path.join('backends', 'recursive.py'))
 
 
 def default_cache_dir() -> str:

@@ -91,7 +91,9 @@ from .direct import derive_direct
 from .evaluate import NumericModel
 from .model import SystemModel
 from .model_info import info_mismatch, ModelInfo
-from .route_choice import build_route, check_route, route_refusal
+from .backends import recursive as recursive_backend
+from .route_choice import build_route, check_route
+from .routes import RECURSIVE, resolve_route
 
 METHODS = ('composed', 'direct')
 STAGES = ('load', 'derive', 'generate', 'compile', 'store')
@@ -266,8 +268,7 @@ def load_model(system: System, *, method: str = 'composed', cache_dir: str,
     """
     if resolve_backend(backend) != 'c':
         return None
-    if route_refusal(check_route(route), method, 'c'):
-        route = 'expanded'
+    route, _ = resolve_route(system, check_route(route), method, 'c')
     built, _, _ = _look_up(system, method, cache_dir, {}, time.perf_counter(), route=route)
     return built
 
@@ -281,17 +282,15 @@ def build_model(system: System, *, method: str = 'composed', cache_dir: Optional
     ``progress`` (optional) is called at the start (``seconds`` None) and end of each of
     :data:`STAGES` that runs.  ``accept_fallback`` False ignores a cached ``-O0`` entry and
     builds at ``-O2`` again (replacing that entry when it succeeds).  ``route`` is
-    ``expanded``, ``composed`` or ``auto`` (:mod:`serialdyn_ros.core.route_choice`); the
-    report's ``route`` and ``route_note`` say which one the model uses and why.
+    ``expanded``, ``composed``, ``auto`` (:mod:`serialdyn_ros.core.route_choice`) or
+    ``recursive`` (:mod:`serialdyn_ros.core.routes`); the report's ``route`` and
+    ``route_note`` say which one the model uses and why.
     """
     progress = progress or _quiet
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     backend = resolve_backend(backend)
-    check_route(route)
-    refusal = route_refusal(route, method, backend)
-    if refusal:
-        route = 'expanded'
+    route, refusal = resolve_route(system, check_route(route), method, backend)
     seconds: Dict[str, float] = {}
     start = time.perf_counter()
     found: Optional[cache.Loaded] = None
@@ -304,18 +303,23 @@ def build_model(system: System, *, method: str = 'composed', cache_dir: Optional
         if built is not None:
             return built
 
-    mark = time.perf_counter()
-    progress('derive', None)
-    symbolic = symbolic_model(system, method)
-    seconds['derive'] = time.perf_counter() - mark
-    progress('derive', seconds['derive'])
-    if route == 'expanded':
-        build, chosen, route_note = build_kernels(symbolic, backend, progress), route, refusal
+    if route == RECURSIVE:      # nothing derived: straight-line recursive algorithms
+        build = recursive_backend.build(system, method, progress)
+        chosen, route_note = route, refusal
     else:
-        loads = tip_loads(system)
-        routed = build_route(system, symbolic, arm_model(system.large_arm, loads),
-                             arm_model(system.small_arm, loads), backend, route, progress)
-        build, chosen, route_note = routed.build, routed.route, routed.note
+        mark = time.perf_counter()
+        progress('derive', None)
+        symbolic = symbolic_model(system, method)
+        seconds['derive'] = time.perf_counter() - mark
+        progress('derive', seconds['derive'])
+        if route == 'expanded':
+            build, chosen, route_note = build_kernels(symbolic, backend, progress), route, \
+                refusal
+        else:
+            loads = tip_loads(system)
+            routed = build_route(system, symbolic, arm_model(system.large_arm, loads),
+                                 arm_model(system.small_arm, loads), backend, route, progress)
+            build, chosen, route_note = routed.build, routed.route, routed.note
     seconds.update(build.seconds)
     numeric = NumericModel(build.kernels, build.info, system)
     if cache_dir is None or build.source is None:

@@ -17,7 +17,10 @@ faster one.
                 the ``c`` backend and ``method='composed'``; otherwise ``expanded``
                 with a note)
 ``auto``        both, measured at build time; the faster one is kept and the
-                measurement is in the report's ``route_note``
+                measurement is in the report's ``route_note`` (a rigid system of 7
+                or more coordinates takes ``recursive``, :mod:`.routes`)
+``recursive``   the recursive rigid-body algorithms as straight-line C, nothing
+                derived (:mod:`serialdyn_ros.core.routes`, rigid chains)
 ==============  ==================================================================
 """
 
@@ -36,7 +39,7 @@ from .description import System
 from .evaluate import NumericModel
 from .model import SystemModel
 
-ROUTES = ('expanded', 'composed', 'auto')
+ROUTES = ('expanded', 'composed', 'auto', 'recursive')
 #: evaluations per round and rounds of the build-time measurement of ``auto``
 MEASURE_STATES = 60
 MEASURE_ROUNDS = 5
