@@ -4,9 +4,9 @@ The recursive route: C kernels of a rigid system from :mod:`serialdyn_ros.core.r
 No closed form is derived: the recursive algorithms (world-frame CRBA for ``M``, gravity
 from the composite first moments for ``G``, Echeandia & Wensing's Christoffel-consistent
 ``C``) run once on symbolic temporaries, specialised to the robot's numbers, and print as
-straight-line C with the ABI of :mod:`serialdyn_ros.core.codegen` (``sd_prepare``,
-``sd_constant``, ``sd_mass_gravity``, ``sd_terms``, the batch kernels, ``sd_blocks``,
-``sd_energy``, ``sd_layout``), so :class:`~serialdyn_ros.core.backends.c.CompiledKernels`
+straight-line C with the ABI and the translation units of
+:mod:`serialdyn_ros.core.codegen` (``sd_prepare``, ``sd_constant``, ``sd_mass_gravity``,
+``sd_terms``, the batch kernels, ``sd_blocks``, ``sd_energy``, ``sd_layout``), so :class:`~serialdyn_ros.core.backends.c.CompiledKernels`
 and :class:`~serialdyn_ros.core.evaluate.NumericModel` use it unchanged.  ``K = 0`` and
 ``B = 1`` (rigid chains: every coordinate is a joint).
 
@@ -28,7 +28,7 @@ import symengine as se
 
 from . import c
 from .. import codegen, recursive
-from ..c_runtime import BATCH_TEMPLATE, BLOCK_TEMPLATE, HEADER
+from ..c_runtime import BLOCK_TEMPLATE, HEADER, MASS_GRAVITY_TEMPLATE, TERMS_TEMPLATE
 from ..description import System
 from ..expressions import symbol
 from ..model_info import ModelInfo
@@ -247,15 +247,18 @@ def generate(system: System,
                'double *M, double *G)\n{')
     out += _mass_gravity(chain, inputs)
     out.append('}\n')
+    out.append(MASS_GRAVITY_TEMPLATE.replace('@N@', str(n)).replace('@NN@', str(nn)))
     out.append('#endif /* part 1 */\n')
-    out.append('#if SD_PART2 && SD_VECTOR')
     tape = _terms_tape(chain, inputs)
+    out.append('#if SD_PART2 && SD_VECTOR')
     out += _terms_function(_terms(chain, inputs, tape, vector=True), vector=True)
     out.append(BLOCK_TEMPLATE.replace('@N@', str(n)).replace('@NN@', str(nn)))
     out.append('#endif /* part 2 */\n')
-    out.append('#if SD_PART1')
+    out.append('#if SD_PART3')
     out += _terms_function(_terms(chain, inputs, tape, vector=False), vector=False)
-    out.append(BATCH_TEMPLATE.replace('@N@', str(n)).replace('@NN@', str(nn)))
+    out.append(TERMS_TEMPLATE.replace('@N@', str(n)).replace('@NN@', str(nn)))
+    out.append('#endif /* part 3 */\n')
+    out.append('#if SD_PART1')
     nL = chain.large_size
     out.append('static void statics(const double *q, const double *p, double *M, double *MLS,'
                ' double *moment)\n{')
