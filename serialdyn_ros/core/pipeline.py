@@ -85,13 +85,13 @@ from . import cache, codegen, compiler
 from .arm import ArmModel, derive_arm
 from .clamped_mass import tip_loads
 from .backends import build_kernels, KernelBuild, load_compiled, Progress, resolve_backend
+from .backends import recursive as recursive_backend
 from .compose import compose, compose_models
 from .description import Arm, System
 from .direct import derive_direct
 from .evaluate import NumericModel
 from .model import SystemModel
 from .model_info import info_mismatch, ModelInfo
-from .backends import recursive as recursive_backend
 from .route_choice import build_route, check_route
 from .routes import RECURSIVE, resolve_route
 
