@@ -31,6 +31,10 @@ def add_parser(commands) -> None:
                    help=f'Savitzky-Golay window in samples, odd (default {DEFAULT_WINDOW})')
     p.add_argument('--order', type=int, default=DEFAULT_ORDER,
                    help=f'Savitzky-Golay polynomial order (default {DEFAULT_ORDER})')
+    p.add_argument('--effort-delay', type=float, default=0.0, metavar='SECONDS',
+                   help='the efforts act this long before their stamp (default 0; 0.5 / rate '
+                        'for a demo recording in lockstep, whose efforts are those held over '
+                        'the period before each state)')
     p.add_argument('--format', choices=('text', 'json'), default='text')
     p.set_defaults(handler=command_identify)
 
@@ -50,7 +54,8 @@ def command_identify(args: argparse.Namespace) -> int:
         symbolic = symbolic_model(system)
         regressor = Regressor(symbolic, chosen)
         numeric = compile_model(symbolic, 'lambda').with_values(overrides)
-        result = read_and_identify(regressor, numeric, args.input, args.window, args.order)
+        result = read_and_identify(regressor, numeric, args.input, args.window, args.order,
+                                   args.effort_delay)
     except (RegressorError, IdentificationError) as error:
         raise CliError(str(error)) from None
     if args.format == 'json':

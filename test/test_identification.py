@@ -124,6 +124,51 @@ def test_savitzky_golay_is_exact_on_polynomials_and_zero_phase():
         savitzky_golay(x, 10, 3, 0, step)
 
 
+def test_savitzky_golay_evaluated_off_centre_is_exact_on_polynomials():
+    """The fit read ``at`` samples after the centre: the polynomial at t + at * step."""
+    step = 0.01
+    t = np.arange(0.0, 1.0, step)
+    x = (1 + 2 * t - 3 * t ** 2 + 0.5 * t ** 4)[:, None]
+    window, order, at = 11, 4, 0.5
+    later = t[window // 2:len(t) - window // 2] + at * step
+    assert_allclose(savitzky_golay(x, window, order, 0, step, at)[:, 0],
+                    1 + 2 * later - 3 * later ** 2 + 0.5 * later ** 4, atol=1e-12)
+    assert_allclose(savitzky_golay(x, window, order, 1, step, at)[:, 0],
+                    2 - 6 * later + 2 * later ** 3, atol=1e-9)
+    with pytest.raises(IdentificationError, match='outside its window'):
+        savitzky_golay(x, window, order, 0, step, 5.5)
+
+
+def test_efforts_held_half_a_step_are_read_at_their_time():
+    """
+    Efforts stamped with the next state (as sim_node's lockstep loop publishes them): the
+    effort of time t - h/2 is stamped t.  With ``effort_delay = h/2`` the payload comes out
+    exact; read at their stamps, the efforts lag the states and bias it.
+    """
+    from serialdyn_ros.core.identification import identify_recording, Recording
+    from serialdyn_ros.core.regressor import Regressor
+    model = symbolic_model(systems.build('case51'))
+    numeric = compile_model(model, 'lambda')
+    plant = numeric.with_values(PLANT)
+    step = 1e-3
+    times = np.arange(0.0, 3.0, step)
+    q, qd, qdd = trajectory(times, plant.size, seed=5)
+    earlier = trajectory(times - step / 2, plant.size, seed=5)
+    forces = np.array([plant.generalized_forces(a, b, c) for a, b, c in zip(*earlier)])
+    effort = np.linalg.lstsq(plant.input_matrix(), forces.T, rcond=None)[0].T
+    recording = Recording(times, q, qd, effort)
+    regressor = Regressor(model, ['m6', 'L6c'])
+    errors = {}
+    for delay in (step / 2, 0.0):
+        result = identify_recording(regressor, numeric, recording, effort_delay=delay)
+        assert result.filter['effort_delay'] == delay
+        found = {name: value for name, (value, _) in result.physical.items()}
+        errors[delay] = max(abs(found['m6'] / PLANT['m6'] - 1),
+                            abs(found['L6c'] / PLANT['L6c'] - 1))
+    assert errors[step / 2] < 1e-7, errors
+    assert errors[0.0] > 100 * errors[step / 2], errors
+
+
 def test_read_csv_sorts_and_drops_repeated_times(tmp_path):
     path = tmp_path / 'r.csv'
     path.write_text('time,pos.a,eff.a\n0.2,2,20\n0.1,1,10\n0.1,1,10\n')

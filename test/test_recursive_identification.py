@@ -54,3 +54,53 @@ def test_poorly_excited_samples_change_nothing():
     assert_allclose(rls.estimate, truth, atol=1e-8)
     with pytest.raises(ValueError, match='forgetting'):
         RecursiveLeastSquares([0.0], forgetting=1.5)
+
+
+def test_online_estimator_reads_delayed_efforts_at_their_time():
+    """Efforts of t - h/2 stamped t (sim_node in lockstep): effort_delay = h/2 removes the lag."""
+    model = symbolic_model(systems.build('case51'))
+    numeric = compile_model(model, 'lambda')
+    plant = numeric.with_values(PLANT)
+    regressor = Regressor(model, ['m6', 'L6c'])
+    step = 1e-3
+    times = np.arange(0.0, 1.5, step)
+    q, qd, _ = trajectory(times, numeric.size, seed=5)
+    earlier = trajectory(times - step / 2, numeric.size, seed=5)
+    errors = {}
+    for delay in (step / 2, 0.0):
+        estimator = OnlineEstimator(regressor, numeric, forgetting=0.999, effort_delay=delay)
+        for k, t in enumerate(times):
+            estimator.add(t, q[k], qd[k], plant.generalized_forces(*(e[k] for e in earlier)))
+        found, _ = estimator.parameters()
+        errors[delay] = max(abs(found['m6'][0] / PLANT['m6'] - 1),
+                            abs(found['L6c'][0] / PLANT['L6c'] - 1))
+    assert errors[step / 2] < 1e-6, errors
+    assert errors[0.0] > 100 * errors[step / 2], errors
+    with pytest.raises(ValueError, match='effort_delay'):
+        OnlineEstimator(regressor, numeric, effort_delay=-1.0)
+
+
+def test_a_burst_of_outliers_is_skipped_and_a_lasting_change_followed():
+    rng = np.random.default_rng(2)
+    truth = np.array([0.5, -1.5])
+    rls = RecursiveLeastSquares([0.0, 0.0], forgetting=0.99, outlier=10.0, max_outliers=20)
+
+    def sample(value, noise=1e-3):
+        W = rng.normal(size=(3, 2))
+        return W, W @ value + noise * rng.normal(size=3)
+    for _ in range(1500):                # the residual scale settles to the noise
+        rls.update(*sample(truth))
+    before = rls.estimate.copy()
+    for _ in range(15):                 # a step the filter cannot follow: skipped
+        W, y = sample(truth)
+        assert not rls.update(W, y + 5.0)
+    assert_allclose(rls.estimate, before)
+    assert rls.rejected == 15
+    assert rls.update(*sample(truth))
+    changed = np.array([0.8, -1.0])     # a new payload: followed after max_outliers
+    for _ in range(800):
+        rls.update(*sample(changed))
+    assert rls.rejected == 15 + 20
+    assert_allclose(rls.estimate, changed, atol=1e-3)
+    with pytest.raises(ValueError, match='outlier'):
+        RecursiveLeastSquares([0.0], outlier=-1.0)

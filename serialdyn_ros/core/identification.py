@@ -25,7 +25,12 @@ Filtering (zero phase): positions, given velocities and efforts are smoothed, ve
 that are missing are differentiated from the positions and accelerations from the
 velocities, all with the same centred Savitzky-Golay filter (:func:`savitzky_golay`: a
 least-squares polynomial of ``order`` over ``window`` samples, evaluated at the centre, so
-no phase lag); the ``window // 2`` samples at each end are dropped.  Samples are put on a
+no phase lag); the ``window // 2`` samples at each end are dropped.  Efforts that act
+``effort_delay`` seconds before their stamp (``sim_node`` in lockstep publishes with each
+state the effort held over the period before it, :math:`h/2` earlier on average) have
+their polynomial evaluated ``effort_delay / h`` samples after the centre instead: without
+it the efforts lag the states by half a sample, which on the demo's 1 kHz lockstep loop
+biases a short-memory estimate by about 1e-4 and quadruples the residual.  Samples are put on a
 uniform grid (linear interpolation at the median spacing) when the spacing varies by more
 than 1 %; a gap of more than :data:`GAP_STEPS` median steps (a stray stamp, a pause) splits
 the recording and the longest stretch is used (the notes say so).
@@ -168,25 +173,51 @@ def read_recording(path: str, coordinates: Sequence[str], actuated: Sequence[str
     return read_csv(path, coordinates, actuated)
 
 
-def savitzky_golay_weights(window: int, order: int, derivative: int,
-                           step: float) -> np.ndarray:
-    """Return the centred Savitzky-Golay weights of the ``derivative`` at the middle sample."""
+def savitzky_golay_fit(window: int, order: int) -> np.ndarray:
+    """Return the (order+1) x window matrix of the least-squares polynomial's coefficients."""
     if window < 3 or window % 2 == 0:
         raise IdentificationError(f'window must be an odd number >= 3, got {window}')
+    if not 0 <= order < window:
+        raise IdentificationError(f'need order < window, got {order}, {window}')
+    half = window // 2
+    x = np.arange(-half, half + 1, dtype=float)
+    return np.linalg.pinv(np.vander(x, order + 1, increasing=True))
+
+
+def evaluation_row(fit: np.ndarray, derivative: int, step: float, at: float = 0.0
+                   ) -> np.ndarray:
+    r"""
+    Return the weights of the fit's ``derivative`` at ``at`` samples from the centre.
+
+    With :math:`c = F x` the polynomial's coefficients (:func:`savitzky_golay_fit`), the
+    value is :math:`\sum_n c_n\, n!/(n-d)!\; a^{n-d} / h^d` (``a`` = ``at``, ``h`` =
+    ``step``); at the centre it is :math:`d!\, c_d / h^d`.
+    """
+    order, window = fit.shape[0] - 1, fit.shape[1]
+    if not 0 <= derivative <= order:
+        raise IdentificationError(f'need derivative <= order, got {derivative}, {order}')
+    if not abs(at) <= window // 2:
+        raise IdentificationError(f'the filter is evaluated {at:g} samples from its centre, '
+                                  f'outside its window of {window}')
+    powers = np.array([0.0 if n < derivative else
+                       math.factorial(n) / math.factorial(n - derivative) * at ** (n - derivative)
+                       for n in range(order + 1)])
+    return powers @ fit / step ** derivative
+
+
+def savitzky_golay_weights(window: int, order: int, derivative: int, step: float,
+                           at: float = 0.0) -> np.ndarray:
+    """Return the Savitzky-Golay weights of the ``derivative`` at ``at`` (0: the middle)."""
     if not 0 <= derivative <= order < window:
         raise IdentificationError(f'need derivative <= order < window, got {derivative}, '
                                   f'{order}, {window}')
-    half = window // 2
-    x = np.arange(-half, half + 1, dtype=float)
-    vandermonde = np.vander(x, order + 1, increasing=True)          # window x (order+1)
-    pseudo = np.linalg.pinv(vandermonde)                            # (order+1) x window
-    return pseudo[derivative] * math.factorial(derivative) / step ** derivative
+    return evaluation_row(savitzky_golay_fit(window, order), derivative, step, at)
 
 
 def savitzky_golay(x: np.ndarray, window: int, order: int, derivative: int,
-                   step: float) -> np.ndarray:
+                   step: float, at: float = 0.0) -> np.ndarray:
     """Return the filtered ``derivative`` of the columns of ``x`` (S - window + 1 rows)."""
-    weights = savitzky_golay_weights(window, order, derivative, step)
+    weights = savitzky_golay_weights(window, order, derivative, step, at)
     x = np.asarray(x, dtype=float)
     count = x.shape[0] - window + 1
     out = np.zeros((count,) + x.shape[1:])
@@ -230,8 +261,13 @@ def _uniform(recording: Recording) -> Tuple[Recording, float, List[str]]:
 
 
 def filtered_states(recording: Recording, window: int = DEFAULT_WINDOW,
-                    order: int = DEFAULT_ORDER):
-    """Return ``(time, Q, QD, QDD, effort, notes)``: filtered, ends trimmed (see module)."""
+                    order: int = DEFAULT_ORDER, effort_delay: float = 0.0):
+    """
+    Return ``(time, Q, QD, QDD, effort, notes)``: filtered, ends trimmed (see module).
+
+    ``effort_delay`` (s): the efforts act that long before their stamp, so their filter is
+    evaluated ``effort_delay / step`` samples after its centre.
+    """
     recording, step, notes = _uniform(recording)
     if recording.time.size < window + 1:
         raise IdentificationError(f'the recording has {recording.time.size} samples; the '
@@ -249,7 +285,7 @@ def filtered_states(recording: Recording, window: int = DEFAULT_WINDOW,
     if np.any(measured):
         QDD[:, measured] = savitzky_golay(recording.velocity[:, measured], window, order, 1,
                                           step)
-    effort = savitzky_golay(recording.effort, window, order, 0, step)
+    effort = savitzky_golay(recording.effort, window, order, 0, step, effort_delay / step)
     return time, Q, QD, QDD, effort, notes
 
 
@@ -416,22 +452,23 @@ def identify(regressor: Regressor, numeric, time: np.ndarray, Q: np.ndarray,
 
 
 def identify_recording(regressor: Regressor, numeric, recording: Recording,
-                       window: int = DEFAULT_WINDOW,
-                       order: int = DEFAULT_ORDER) -> Identification:
+                       window: int = DEFAULT_WINDOW, order: int = DEFAULT_ORDER,
+                       effort_delay: float = 0.0) -> Identification:
     """Filter a recording (see :func:`filtered_states`) and identify from it."""
-    time, Q, QD, QDD, effort, notes = filtered_states(recording, window, order)
+    time, Q, QD, QDD, effort, notes = filtered_states(recording, window, order, effort_delay)
     result = identify(regressor, numeric, time, Q, QD, QDD, effort, notes)
     result.filter = {'kind': 'savitzky-golay', 'window': int(window), 'order': int(order),
-                     'step': float(np.median(np.diff(recording.time)))}
+                     'step': float(np.median(np.diff(recording.time))),
+                     'effort_delay': float(effort_delay)}
     return result
 
 
 def read_and_identify(regressor: Regressor, numeric, path: str,
                       window: int = DEFAULT_WINDOW, order: int = DEFAULT_ORDER,
-                      ) -> Identification:
+                      effort_delay: float = 0.0) -> Identification:
     """Read ``path`` (CSV or MCAP) and identify the regressor's base parameters from it."""
     recording = read_recording(path, regressor.coordinates, regressor.actuated)
-    return identify_recording(regressor, numeric, recording, window, order)
+    return identify_recording(regressor, numeric, recording, window, order, effort_delay)
 
 
 __all__: Sequence[str] = ('IdentificationError', 'Identification', 'Recording', 'identify',

@@ -27,7 +27,8 @@ success (also when interrupted: Ctrl-C ends the run early with the summary so fa
 process failed (also when ``sim_node`` stops because its state left its physical bound),
 2 if ``--max-rms`` was exceeded or for bad arguments (one error line), 3 if the tracking
 diverged (``--diverged``).  ``--damping``, ``--impulse`` and the divergence check are
-described in :mod:`serialdyn_ros.ros.demo_vibration`; the tracking record then also holds
+described in :mod:`serialdyn_ros.ros.demo_vibration`, ``--payload-error``, ``--estimate`` and
+``--noise`` in :mod:`serialdyn_ros.ros.demo_payload`; the tracking record then also holds
 the modal coordinates (``modal``: names and positions per sample) and the applied efforts
 of the joints (``efforts``, from ``joint_states``).
 
@@ -71,6 +72,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from serialdyn_ros.core.description import DescriptionError
+from serialdyn_ros.ros import demo_payload
 from serialdyn_ros.ros.common import (
     config_path, CONFIGS, load_description, OneLineArgumentParser, time_to_seconds)
 from serialdyn_ros.ros.demo_processes import first_failure, start_process, stop_processes
@@ -193,7 +195,9 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
                              'same names (dynamics_node, joint_states) disturb the loop')
     parser.add_argument('--verbose', action='store_true',
                         help="show the nodes' own output instead of logging it to files")
+    demo_payload.add_arguments(parser)
     args = parser.parse_args(argv)
+    demo_payload.check_arguments(parser, args)
     if not args.duration > 0.0 or not args.rate > 0.0:
         parser.error('--duration and --rate must be positive')
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
@@ -244,6 +248,7 @@ class Monitor(Node):
         self._modal: Optional[np.ndarray] = None
         self.modal_names: List[str] = []
         self.impulse: Optional[ImpulseSender] = None
+        self.payload = self.payload_watch = None    # demo_payload.attach
         self.create_subscription(JointState, 'joint_states', self.joint_states_callback,
                                  qos_profile_sensor_data)
         self.create_subscription(JointTrajectory, '/dynamics_node/reference',
@@ -367,7 +372,7 @@ def run(args: argparse.Namespace) -> int:
     kp = args.kp if args.kp is not None else preset['kp']
     kd = args.kd if args.kd is not None else preset['kd']
     bindir = executable_dir()
-    for name in ('dynamics_node', 'sim_node', 'reference_node'):
+    for name in ('dynamics_node', 'sim_node', 'reference_node', 'payload_estimator'):
         if not (bindir / name).exists():
             print(f'[demo] error: {bindir / name} is missing; build with colcon first',
                   file=sys.stderr)
@@ -403,6 +408,11 @@ def run(args: argparse.Namespace) -> int:
                      '-r', '~/efforts:=/dynamics_node/computed_torque'],
         'reference_node': reference_args,
     }
+    try:
+        payload = demo_payload.configure(args, system, system_file, commands, not args.realtime)
+    except ValueError as error:
+        print(f'demo: error: --config {config}: {error}', file=sys.stderr)
+        return 2
     mode = 'free-running' if args.realtime else 'lockstep'
     if args.realtime and not args.damping and \
             system.large_arm.modal_names + system.small_arm.modal_names:
@@ -424,6 +434,7 @@ def run(args: argparse.Namespace) -> int:
             ['m' if types[j] == 'prismatic' else 'rad' for j in joints])
     if args.impulse is not None:
         monitor.impulse = ImpulseSender(monitor, args.impulse)
+    demo_payload.attach(monitor, payload, args)
     executor = SingleThreadedExecutor()
     executor.add_node(monitor)
     recorder: Optional[TopicRecorder] = None
@@ -442,7 +453,7 @@ def run(args: argparse.Namespace) -> int:
                 return 1
             print(f'[demo] recording {len(recorder.topics)} topics to {args.mcap}',
                   flush=True)
-        for name in ('dynamics_node', 'sim_node'):
+        for name in [n for n in commands if n != 'reference_node']:
             processes[name] = start_process(bindir / name, commands[name], log_dir, args.verbose)
         code = _wait_commanding(monitor, executor, processes, log_dir)
         if code == 0:
@@ -506,7 +517,8 @@ def _wait_commanding(monitor: Monitor, executor, processes, log_dir) -> int:
         if not monitor.states:
             return False
         described = _describe(monitor, executor)
-        return bool(described and described['statistics'].get('commanding'))
+        return bool(described and described['statistics'].get('commanding')) and \
+            demo_payload.ready(monitor)
 
     return _wait_for(commanding, 'the dynamics node did not start commanding', executor,
                      processes, log_dir, 0.2)
@@ -545,6 +557,7 @@ def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir
         if failure:
             print(f'[demo] error: {failure}', file=sys.stderr)
             return 1
+        demo_payload.step(monitor, simulated)
         sender = monitor.impulse
         if sender is not None and sender.sent_at is None and monitor.first_stamp is not None \
                 and sender.ready():

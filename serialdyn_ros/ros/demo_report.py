@@ -14,6 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from serialdyn_ros.core.plotting import TrackingRecordError, write_tracking_record
+from serialdyn_ros.ros import demo_payload
 
 
 def close_recording(recorder, path: str) -> int:
@@ -55,13 +56,14 @@ def summary(args, monitor, executor, joints, units, wall: float, describe) -> in
           f'({updates} in all), compute time per update p50 {_fmt(compute.get("p50_ms"))} '
           f'ms, p99 {_fmt(compute.get("p99_ms"))} ms, max {_fmt(compute.get("max_ms"))} ms',
           flush=True)
+    payload = demo_payload.summary(monitor, joints, units)
     document = {'config': args.config, 'duration': elapsed, 'wall_seconds': wall,
                'samples': monitor.count,
                'monitor_rate_hz': rate,
                'rms': {j: float(r) for j, r in zip(joints, rms)},
                'max_modal': monitor.max_modal, 'update_rate_hz': update_rate,
                'windows': monitor.windows,
-               'dynamics_node': stats}
+               'dynamics_node': stats, **({'payload': payload} if payload else {})}
     if args.json:
         Path(args.json).write_text(json.dumps(document, indent=1))
     if not monitor.count or not np.all(np.isfinite(rms)):

@@ -5,7 +5,9 @@ Each ``joint_states`` message with position, velocity and effort of every coordi
 into :class:`serialdyn_ros.core.recursive_identification.OnlineEstimator` (Savitzky-Golay
 filter over ``window`` samples, recursive least squares of the base parameters with the
 forgetting factor ``forgetting``; a sample with :math:`\|W_k\|_F <` ``excitation`` does not
-update).  At ``publish_rate`` Hz the node publishes
+update, nor does one whose residual exceeds ``outlier`` times the running residual RMS,
+for at most two windows in a row; efforts that act ``effort_delay`` seconds before their
+stamp are read from their filter that much later).  At ``publish_rate`` Hz the node publishes
 
 ==========================  ==================================================================
 Topic                       Content
@@ -14,7 +16,9 @@ Topic                       Content
                             chosen parameters; ``layout.dim[k].label`` names entry k
 ``~/covariance``            ``Float64MultiArray`` r x r: the base parameters' covariance, the
                             labels of both dimensions ``'rows: ...'``/``'columns: ...'``
-``/diagnostics``            ``payload_estimator``: OK once updated, WARN while poorly excited
+``/diagnostics``            ``payload_estimator``: OK once updated, WARN while poorly excited;
+                            the chosen parameters' values, ``updates``, and ``stamp``, the
+                            stamp (s) of the last state taken
 ==========================  ==================================================================
 
 With ``apply: true`` the determined chosen parameters are set as ``values.<name>`` on
@@ -83,8 +87,14 @@ class PayloadEstimator(Node):
         self.declare_parameter('forgetting', 0.999, desc('RLS forgetting factor (0, 1].'))
         self.declare_parameter('excitation', 1e-3, desc(
             'Smallest Frobenius norm of a sample\'s regressor that updates the estimate.'))
+        self.declare_parameter('outlier', 10.0, desc(
+            'A sample whose residual RMS exceeds this many running residual RMS does not '
+            'update, for at most two windows in a row (0 = no check).'))
         self.declare_parameter('window', 21, desc('Savitzky-Golay window (odd, samples).'))
         self.declare_parameter('order', 4, desc('Savitzky-Golay polynomial order.'))
+        self.declare_parameter('effort_delay', 0.0, desc(
+            'Seconds the efforts act before their stamp (0.5 / rate for sim_node in '
+            'lockstep, which publishes with each state the effort of the period before it).'))
         self.declare_parameter('publish_rate', 10.0, desc('Estimate publishing rate (Hz).'))
         self.declare_parameter('qos_depth', 1000, desc('History depth of joint_states.'))
         self.declare_parameter('apply', False, desc(
@@ -103,7 +113,9 @@ class PayloadEstimator(Node):
             forgetting=float(self.get_parameter('forgetting').value),
             excitation=float(self.get_parameter('excitation').value),
             window=int(self.get_parameter('window').value),
-            order=int(self.get_parameter('order').value))
+            order=int(self.get_parameter('order').value),
+            effort_delay=float(self.get_parameter('effort_delay').value),
+            outlier=float(self.get_parameter('outlier').value))
         self._coordinates = list(numeric.coordinates)
         self._actuated = list(numeric.actuated)
         rate = float(self.get_parameter('publish_rate').value)
@@ -112,6 +124,7 @@ class PayloadEstimator(Node):
         if not (rate > 0.0 and self._apply_period > 0.0 and self._tolerance > 0.0):
             raise ValueError('publish_rate, apply_period and apply_tolerance must be > 0')
         self._skipped_messages = 0
+        self._last_stamp = float('nan')
         self._apply_refused = ''
         self._applied: dict = {}
         self._pending = None
@@ -157,6 +170,7 @@ class PayloadEstimator(Node):
             return
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         self.estimator.add(stamp, q, qd, effort)
+        self._last_stamp = stamp
 
     def publish_callback(self) -> None:
         """Publish the estimate, its covariance and the diagnostics; apply if asked."""
@@ -222,10 +236,12 @@ class PayloadEstimator(Node):
         else:
             status.level, status.message = DiagnosticStatus.OK, 'estimating'
         items = {'updates': rls.updates, 'skipped_poorly_excited': rls.skipped,
+                 'skipped_outliers': rls.rejected,
                  'skipped_messages': self._skipped_messages,
                  'undetermined': ', '.join(undetermined),
-                 'applied': ', '.join(f'{k}={v:.6g}' for k, v in self._applied.items())}
-        items.update({f'{n}': f'{v:.6g} +- {s:.2g}' for n, (v, s) in found.items()})
+                 'applied': ', '.join(f'{k}={v:.6g}' for k, v in self._applied.items()),
+                 'stamp': f'{self._last_stamp:.6f}'}
+        items.update({f'{n}': f'{v:.9g} +- {s:.2g}' for n, (v, s) in found.items()})
         status.values = [KeyValue(key=k, value=str(v)) for k, v in items.items()]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
