@@ -12,27 +12,21 @@ arm's own kernel, the coupling assembled at evaluation time,
 interleaved in rounds, each side's best round kept.  Agreement is checked first (relative
 to the largest entry): composed against expanded, and against Pinocchio for rigid systems.
 
-Systems: ``case51`` (paper 5.1), ``case52`` (flexible macro_micro, no Pinocchio),
-``ur5`` (mobile UR5), ``ur10_ur5`` (UR10 carrying a UR5), ``base_panda`` (the planar base
-carrying a Panda), ``ur10_panda``, ``base_ur10``; the URDF chains come from
-example-robot-data (``base_link`` -> ``tool0`` for the URs, ``panda_link0`` ->
-``panda_link8`` for the Panda, no hand or fingers), the small arm's joints and links
-prefixed with ``s_`` so that names stay unique.
+Systems: ``case52`` (flexible macro_micro, no Pinocchio) and every name of
+:data:`bench.scale_systems.SYSTEMS` (``case51``, ``mobile_ur5``, ``ur10_ur5``,
+``base_panda``, ... built from example-robot-data with the conventions documented there).
 
 :func:`compare` is the function other benchmarks call (``compare(system)`` returns a dict
-of figures); :func:`chain_system` builds the URDF chains.
+of figures).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-from pathlib import Path
-import re
 import sys
-import tempfile
 import time
-from typing import Dict, Optional, Sequence
+from typing import Dict, Sequence
 
 import numpy as np
 
@@ -41,66 +35,23 @@ if __package__ in (None, ''):
 
 from bench import common  # noqa: E402
 
-URDF_URIS = {
-    'ur5': ('package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf',
-            'base_link', 'tool0'),
-    'ur10': ('package://example-robot-data/robots/ur_description/urdf/ur10_robot.urdf',
-             'base_link', 'tool0'),
-    'panda': ('package://example-robot-data/robots/panda_description/urdf/panda.urdf',
-              'panda_link0', 'panda_link8'),
-}
-VEHICLE = {
-    'name': 'vehicle',
-    'joints': [
-        {'name': 'base_x', 'type': 'prismatic', 'axis': [1, 0, 0], 'link': {'name': 'bx'}},
-        {'name': 'base_y', 'type': 'prismatic', 'axis': [0, 1, 0], 'link': {'name': 'by'}},
-        {'name': 'base_yaw', 'type': 'revolute', 'axis': [0, 0, 1],
-         'link': {'name': 'chassis', 'mass': 60.0, 'com': [0, 0, 0],
-                  'inertia': {'ixx': 2.6, 'iyy': 5.8, 'izz': 6.8}}}],
-    'tip': {'xyz': [0.4, 0, 0], 'rpy': [0, 0, 0]},
-}
-CHAINS = {'ur10_ur5': ('ur10', 'ur5'), 'base_panda': ('base', 'panda'),
-          'ur10_panda': ('ur10', 'panda'), 'base_ur10': ('base', 'ur10')}
-LABELS = {'case51': 'case 5.1', 'case52': 'case 5.2 (flexible)', 'ur5': 'mobile UR5',
-          'ur10_ur5': 'UR10 + UR5', 'base_panda': 'base + Panda',
-          'ur10_panda': 'UR10 + Panda', 'base_ur10': 'base + UR10'}
-
-
-def _urdf_arm(kind: str, prefix: str, workdir: Path) -> Dict:
-    """Return a URDF arm section; with ``prefix`` a renamed copy of the file is written."""
-    from serialdyn_ros.core import urdf
-
-    uri, root, tip = URDF_URIS[kind]
-    path = urdf.resolve_package_uri(uri)
-    if prefix:
-        text = Path(path).read_text(encoding='utf-8')
-        text = re.sub(r'<(joint|link) name="([^"]+)"', rf'<\1 name="{prefix}\2"', text)
-        text = re.sub(r' link="([^"]+)"', rf' link="{prefix}\1"', text)
-        path = workdir / f'{prefix}{kind}.urdf'
-        path.write_text(text, encoding='utf-8')
-        root, tip = prefix + root, prefix + tip
-    return {'name': f'{prefix}{kind}', 'urdf': str(path), 'root_link': root, 'tip_link': tip}
-
-
-def chain_system(name: str, workdir: Optional[str] = None):
-    """Return the system ``name`` of :data:`CHAINS` (a large arm carrying a small one)."""
-    from serialdyn_ros.core import description, urdf
-
-    large, small = CHAINS[name]
-    work = Path(workdir or tempfile.mkdtemp(prefix='serialdyn-chains-'))
-    arms = []
-    for kind, prefix in ((large, ''), (small, 's_')):
-        arms.append(dict(VEHICLE) if kind == 'base' else _urdf_arm(kind, prefix, work))
-    doc = {'name': name, 'gravity': [0, 0, -9.81], 'parameters': {},
-           'large_arm': arms[0], 'small_arm': arms[1]}
-    return description.system_from_document(urdf.expand_urdf_arms(doc, str(work)))
+LABELS = {'case52': 'case 5.2 (flexible)'}
 
 
 def load_system(name: str):
-    """Return an embedded-config system (``case51``, ``case52``, ``ur5``) or a chain."""
-    if name in CHAINS:
-        return chain_system(name)
-    return common.load(name)[0]
+    """Return ``case52`` (macro_micro) or a system of :data:`bench.scale_systems.SYSTEMS`."""
+    from bench import scale_systems
+
+    if name == 'case52':
+        return common.load('case52')[0]
+    return scale_systems.load(name)
+
+
+def label(name: str) -> str:
+    """Return the table label of a system."""
+    from bench import scale_systems
+
+    return LABELS.get(name) or scale_systems.SYSTEMS.get(name, (name,))[0]
 
 
 def _relative(a: np.ndarray, b: np.ndarray) -> float:
@@ -123,7 +74,8 @@ def compare(system, states: int = 200, rounds: int = 5, seed: int = 0,
     for route in ('composed', 'expanded'):
         start = time.perf_counter()
         model, report = build_model(system, cache_dir=None, backend='c', route=route)
-        build[route] = dict(report.seconds, total=time.perf_counter() - start)
+        build[route] = dict(report.seconds, total=time.perf_counter() - start,
+                            optimisation=report.optimisation)
         models[route] = model
     n = models['composed'].size
     rng = np.random.default_rng(seed)
@@ -186,15 +138,21 @@ def rows(names: Sequence[str], quick: bool) -> list:
         def ratio(route: str) -> str:
             return f'{per[route] / pin_time:.2f}' if pin_time else '-'
         agree = figures['agreement']
-        out.append((LABELS.get(name, name), figures['size'],
+        out.append((label(name), figures['size'],
                     f"{per['expanded'] * 1e6:.2f}", f"{per['composed'] * 1e6:.2f}",
                     f'{pin_time * 1e6:.2f}' if pin_time else '-',
                     ratio('expanded'), ratio('composed'),
-                    f"{build['expanded']['total']:.1f}", f"{build['composed']['total']:.1f}",
+                    _build_text(build['expanded']), _build_text(build['composed']),
                     f"{agree['composed_vs_expanded']:.1e}",
                     f"{agree.get('composed_vs_pinocchio', float('nan')):.1e}"))
         print(out[-1], flush=True)
     return out
+
+
+def _build_text(build: Dict[str, object]) -> str:
+    text = f"{build['total']:.1f}"
+    level = build.get('optimisation')
+    return text if level in ('', '-O2') else f'{text} ({level})'
 
 
 HEADER = ('system', 'N', 'expanded [us]', 'composed [us]', 'Pinocchio MCG [us]',
@@ -206,8 +164,8 @@ def main(argv=None) -> int:
     """Measure and write the section ``composed`` of docs/BENCHMARKS.md."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     common.add_common_arguments(parser)
-    parser.add_argument('--systems', default='case51,case52,ur5,ur10_ur5',
-                        help='comma-separated: case51, case52, ur5, ' + ', '.join(CHAINS))
+    parser.add_argument('--systems', default='case51,case52,mobile_ur5,ur10_ur5',
+                        help='comma-separated: case52 or names of bench/scale_systems.py')
     args = parser.parse_args(argv)
     names = [s for s in args.systems.split(',') if s]
     table = common.table(rows(names, args.quick), HEADER)

@@ -20,6 +20,7 @@ seeded random states:
 """
 
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -138,3 +139,45 @@ def test_unusable_route_is_refused_with_a_reason():
     assert report.route == 'expanded' and 'method composed' in report.route_note
     with pytest.raises(ValueError, match='route must be one of'):
         build_model(system, route='fast')
+
+
+@pytest.fixture(scope='module')
+def ur10_ur5(c_backend):
+    """Return the UR10 carrying a UR5 (12 DOF) by the composed route, compiled at -O0."""
+    pytest.importorskip('pinocchio')
+    sys.path.insert(0, REPO)
+    from bench import scale_systems
+    from serialdyn_ros.core.backends.composed import build_composed_kernels
+    from serialdyn_ros.core.clamped_mass import tip_loads
+    from serialdyn_ros.core.description import DescriptionError
+    from serialdyn_ros.core.evaluate import NumericModel
+    from serialdyn_ros.core.pipeline import arm_model, symbolic_model
+    try:
+        system = scale_systems.load('ur10_ur5')
+    except DescriptionError as error:     # example-robot-data not installed
+        pytest.skip(str(error))
+    loads = tip_loads(system)
+    # Only the numbers matter here: -O0 compiles in a fraction of the -O2 time.
+    build = build_composed_kernels(symbolic_model(system), arm_model(system.large_arm, loads),
+                                   arm_model(system.small_arm, loads), levels=('-O0',))
+    return system, NumericModel(build.kernels, build.info, system)
+
+
+def test_composed_equals_pinocchio_at_12_dof(ur10_ur5):
+    """UR10 carrying a UR5: composed M, C, G = Pinocchio's crba, Coriolis, gravity."""
+    from bench.pin_reference import pinocchio_model, terms
+    system, composed = ur10_ur5
+    assert composed.size == 12
+    model, data = pinocchio_model(system)
+    rng = np.random.default_rng(12)
+    for _ in range(STATES):
+        q, qd = rng.normal(size=12), rng.normal(size=12)
+        M, C, G = terms(model, data, q, qd)
+        ours = composed.evaluate(q, qd)
+        assert_same(ours.M, M, TOLERANCE, 'M')
+        assert_same(ours.C, C, TOLERANCE, 'C')
+        assert_same(ours.G, G, TOLERANCE, 'G')
+        assert np.min(np.linalg.eigvalsh(ours.M)) > 0
+        h = 1e-6
+        M_dot = (composed.mass_matrix(q + h * qd) - composed.mass_matrix(q - h * qd)) / (2 * h)
+        assert_same(ours.C + ours.C.T, M_dot, 1e-6, 'Mdot = C + C^T')

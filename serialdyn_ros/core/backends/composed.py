@@ -21,13 +21,15 @@ Route                      Code
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
 from typing import Dict, List, Optional, Sequence
 
 import symengine as se
 
 from . import c
-from .. import codegen
+from .. import codegen, compiler
 from ..arm import ArmModel
 from ..c_runtime import HEADER, MASS_GRAVITY_TEMPLATE, TERMS_TEMPLATE
 from ..compose_numeric import Assembly
@@ -179,9 +181,25 @@ int sd_vector_math(void)
     return codegen.GeneratedSource('\n'.join(out), layout)
 
 
+def _compile(source: codegen.GeneratedSource, levels: Sequence[str]):
+    """Return (library, compile result): shared and cached in memory unless ``levels``."""
+    if not levels:
+        return c.compile_library(source)
+    fd, path = tempfile.mkstemp(prefix=f'{source.sha256[:16]}-', suffix='.so',
+                                dir=c.private_dir())
+    os.close(fd)
+    result = compiler.compile_source(source.text, path, levels=tuple(levels))
+    return c.SharedLibrary(path, owned=True), result
+
+
 def build_composed_kernels(model: SystemModel, large: ArmModel, small: ArmModel,
-                           progress=None):
-    """Return a :class:`~serialdyn_ros.core.backends.KernelBuild` of the composed route."""
+                           progress=None, levels: Sequence[str] = ()):
+    """
+    Return a :class:`~serialdyn_ros.core.backends.KernelBuild` of the composed route.
+
+    ``levels`` (default: the compiler's ladder) forces optimisation levels, e.g.
+    ``('-O0',)`` where only the numbers matter (tests); such a library is not shared.
+    """
     from . import KernelBuild      # the package imports this module's siblings first
     progress = progress or (lambda stage, seconds: None)
     params, constant_symbols = parameter_symbols(model)
@@ -194,7 +212,7 @@ def build_composed_kernels(model: SystemModel, large: ArmModel, small: ArmModel,
     progress('generate', seconds['generate'])
     mark = time.perf_counter()
     progress('compile', None)
-    library, compiled = c.compile_library(source)
+    library, compiled = _compile(source, levels)
     seconds['compile'] = time.perf_counter() - mark
     progress('compile', seconds['compile'])
     return KernelBuild(c.CompiledKernels(library, info), info, source, compiled,
