@@ -181,3 +181,35 @@ def test_composed_equals_pinocchio_at_12_dof(ur10_ur5):
         h = 1e-6
         M_dot = (composed.mass_matrix(q + h * qd) - composed.mass_matrix(q - h * qd)) / (2 * h)
         assert_same(ours.C + ours.C.T, M_dot, 1e-6, 'Mdot = C + C^T')
+
+
+# The description variants of test/systems.py that exercise other shapes of the formulas:
+# beams in the small arm, prismatic joints on either side, bending along z, geometric
+# stiffening (mount origin quadratic in the modes), clamped-mass shapes, a rotated mount,
+# welded bodies.  -O0 builds: only the numbers matter here.  The suite runs four cheap
+# ones; SERIALDYN_SLOW_TESTS=1 adds the rest (all passed: 146 s at load 13).
+SLOW = os.environ.get('SERIALDYN_SLOW_TESTS', '').strip().lower() not in ('', '0', 'false')
+VARIANTS = ('prismatic_flexible', 'flexible_small', 'stiffening_small', 'fixed_flexible') + (
+    ('two_modes', 'bending_z', 'rotated_mount', 'prismatic_small', 'clamped_mass',
+     'stiffening') if SLOW else ())
+
+
+@pytest.mark.parametrize('name', VARIANTS)
+def test_composed_equals_expanded_on_variants(name, c_backend):
+    """The composed route equals the expanded closed form on the description variants."""
+    import systems
+    from serialdyn_ros.core.backends.composed import build_composed_kernels
+    from serialdyn_ros.core.clamped_mass import tip_loads
+    from serialdyn_ros.core.evaluate import NumericModel
+    from serialdyn_ros.core.pipeline import arm_model, symbolic_model
+    system = systems.build(name)
+    loads = tip_loads(system)
+    build = build_composed_kernels(symbolic_model(system), arm_model(system.large_arm, loads),
+                                   arm_model(system.small_arm, loads), levels=('-O0',))
+    composed = NumericModel(build.kernels, build.info, system)
+    expanded = compile_model(compose(system), backend='lambda')
+    for q, qd, qdd in _states(composed, 4, 4):
+        a, b = composed.evaluate(q, qd, qdd), expanded.evaluate(q, qd, qdd)
+        for term in ('M', 'C', 'G', 'tau'):
+            assert_same(getattr(a, term), getattr(b, term), TOLERANCE, f'{name} {term}')
+        assert_same(composed.energies(q, qd), expanded.energies(q, qd), TOLERANCE, name)
