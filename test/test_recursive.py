@@ -49,6 +49,8 @@ def recursive_model(name: str):
     """Return (system, recursive model, report) of a config file or a bench system."""
     if name in ('mobile_manipulator', 'mobile_ur5', 'macro_micro'):
         system = load_system(os.path.join(CONFIG, f'{name}.yaml'))
+    elif name in systems.VARIANTS:
+        system = systems.build(name)
     else:
         from bench import bench_recursive
         try:
@@ -61,8 +63,8 @@ def recursive_model(name: str):
 
 @functools.lru_cache(maxsize=None)
 def expanded_model(name: str, method: str):
-    """Return the expanded model of a config file (the lambda backend builds fastest)."""
-    system = load_system(os.path.join(CONFIG, f'{name}.yaml'))
+    """Return the expanded model (the lambda backend builds fastest) of the same system."""
+    system, _, _ = recursive_model(name)
     return build_model(system, method=method, route='expanded', backend='lambda').model
 
 
@@ -73,13 +75,30 @@ def relative(a, b) -> float:
     return float(np.max(np.abs(a - b)) / scale) if scale > 0 else float(np.max(np.abs(a)))
 
 
-@pytest.mark.parametrize('name, method', [('mobile_manipulator', 'direct'),
-                                          ('mobile_ur5', 'composed')])
-def test_recursive_equals_expanded(name, method):
+# (system, method of the expanded reference, run-time values to set on both)
+EXPANDED_CASES = [
+    ('mobile_manipulator', 'direct', {'m6': 3.5, 'L5c': 0.4}),
+    ('mobile_ur5', 'composed', {'m3': 45.0, 'L3': 0.3}),
+    # payload and tool welded mid-chain, a massive small-arm base, armatures (J1 a parameter)
+    ('fixed_joints', 'direct', {'J1': 0.7, 'mp': 1.4}),
+]
+
+
+@pytest.mark.parametrize('name, method, values', EXPANDED_CASES)
+def test_recursive_equals_expanded(name, method, values):
     """M, C, G, K q, tau, the four blocks and the energies agree to 1e-12 relative."""
     _, ours, report = recursive_model(name)
     assert report.route == 'recursive' and ours.info.method == 'composed'
     reference = expanded_model(name, method)
+    compare_models(ours, reference)
+    # Parameters stay run-time inputs of the recursive kernels, gravity too.
+    gravity = [0.3, -0.2, -9.7]
+    compare_models(ours.with_values(values, gravity=gravity),
+                   reference.with_values(values, gravity=gravity))
+
+
+def compare_models(ours, reference):
+    """Assert two models agree to 1e-12 relative at seeded random states."""
     assert ours.coordinates == reference.coordinates
     assert_allclose(ours.input_matrix(), reference.input_matrix(), rtol=0, atol=0)
     assert_allclose(ours.stiffness_matrix(), reference.stiffness_matrix(), rtol=0, atol=0)
