@@ -27,7 +27,8 @@ System              N    Chain
 
 Another benchmark calls :func:`rows` (``python -m bench.run --scale`` does): it returns
 one dict per system with ``system``, ``size``, ``build_seconds`` (generate, compile,
-total), ``ours_seconds``, ``pinocchio_seconds``, ``ratio``, ``max_relative_error``.
+total wall time; ``cpu``: CPU seconds of the build, compilers included, which the load of
+a shared machine does not inflate), ``ours_seconds``, ``pinocchio_seconds``, ``ratio``, ``max_relative_error``.
 
     nice -n 10 python -m bench.bench_recursive                   # every system
     nice -n 10 python -m bench.bench_recursive panda base_panda  # some
@@ -38,6 +39,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import resource
 import sys
 import time
 from typing import Any, Callable, Dict, List, Optional, Sequence
@@ -143,8 +145,10 @@ def measure(name: str, calls: int = 5000, rounds: int = 7) -> Dict[str, Any]:
 
     sys_ = system(name)
     start = time.perf_counter()
+    cpu = _cpu_seconds()
     build = recursive.build(sys_)
     total = time.perf_counter() - start
+    cpu = _cpu_seconds() - cpu
     model = NumericModel(build.kernels, build.info, sys_)
     pmodel, pdata = pinocchio_model(sys_)
     n = model.size
@@ -161,10 +165,18 @@ def measure(name: str, calls: int = 5000, rounds: int = 7) -> Dict[str, Any]:
         common.per_call(lambda: one(q, qd), calls))
     return {'system': name, 'size': n, 'route': 'recursive',
             'build_seconds': {'generate': build.seconds['generate'],
-                              'compile': build.seconds['compile'], 'total': total},
+                              'compile': build.seconds['compile'], 'total': total,
+                              'cpu': cpu},
             'optimisation': build.compiled.optimisation,
             'ours_seconds': t_ours, 'pinocchio_seconds': t_pin, 'ratio': t_ours / t_pin,
             'max_relative_error': error, 'load': os.getloadavg()[0]}
+
+
+def _cpu_seconds() -> float:
+    """Return the CPU seconds of this process and its finished children (the compilers)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def rows(names: Optional[Sequence[str]] = None, calls: int = 5000,
@@ -179,10 +191,11 @@ def markdown(figures: Sequence[Dict[str, Any]]) -> str:
              common.fmt_time(f['pinocchio_seconds']), f'{f["ratio"]:.2f}',
              f'{f["build_seconds"]["total"]:.1f} s ({f["build_seconds"]["generate"]:.1f} '
              f'+ {f["build_seconds"]["compile"]:.1f}, {f["optimisation"]})',
+             f'{f["build_seconds"]["cpu"]:.1f} s',
              f'{f["max_relative_error"]:.1e}', f'{f["load"]:.1f}')
             for f in figures]
     return common.table(body, header=('system', 'N', 'ours (recursive)', 'Pinocchio MCG',
-                                      'ratio', 'cold build (generate + compile)',
+                                      'ratio', 'cold build (generate + compile)', 'its CPU',
                                       'rel. error', 'load'))
 
 

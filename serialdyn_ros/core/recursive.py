@@ -48,7 +48,7 @@ Symbol              Shape     Meaning
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import symengine as se
 
@@ -68,11 +68,17 @@ class RecursiveUnsupported(ValueError):
 
 # -- straight-line code ---------------------------------------------------------------------
 class Tape:
-    """Record ``temporary = expression`` statements; numbers and symbols pass through."""
+    """
+    Record ``temporary = expression`` statements; numbers and symbols pass through.
+
+    An expression recorded before is not recorded again: its temporary is reused
+    (common subexpressions at the level of the statements).
+    """
 
     def __init__(self) -> None:
         """Start an empty tape."""
         self.statements: List[Tuple[object, Expr]] = []
+        self._seen: Dict[Expr, Expr] = {}
 
     def __call__(self, expr: Expr) -> Expr:
         """Return ``expr`` as a number, a symbol or a fresh temporary holding it."""
@@ -82,8 +88,12 @@ class Tape:
         if expr.is_Mul and len(expr.args) == 2 and expr.args[0] == -1 \
                 and expr.args[1].is_Symbol:
             return expr
+        found = self._seen.get(expr)
+        if found is not None:
+            return found
         temporary = se.Dummy('t')
         self.statements.append((temporary, expr))
+        self._seen[expr] = temporary
         return temporary
 
     def vector(self, values: Sequence[Expr]) -> Vec:
