@@ -51,6 +51,10 @@ def recursive_model(name: str):
         system = load_system(os.path.join(CONFIG, f'{name}.yaml'))
     elif name in systems.VARIANTS:
         system = systems.build(name)
+    elif name == 'random_rigid':
+        # random unit axes, rpy origins, full inertias; a prismatic joint in each arm
+        system = systems.from_text(systems.random_rigid_text(
+            5, large_joints=2, small_joints=3, prismatic={'large_arm': 0, 'small_arm': 1}))
     else:
         from bench import bench_recursive
         try:
@@ -123,10 +127,12 @@ def test_recursive_batch_equals_per_state():
     count, n = 13, model.size
     Q, QD, QDD = (rng.normal(size=(count, n)) for _ in range(3))
     batch = model.evaluate_batch(Q, QD, QDD)
+    M, G = model.mass_matrix_batch(Q), model.gravity_batch(Q)
     for k in range(count):
         one = model.evaluate(Q[k], QD[k], QDD[k])
         for field in ('M', 'C', 'G', 'tau'):
             assert relative(getattr(batch, field)[k], getattr(one, field)) < 1e-13, field
+        assert relative(M[k], one.M) < 1e-13 and relative(G[k], one.G) < 1e-13
 
 
 def _pin():
@@ -201,6 +207,14 @@ def test_planar_base_panda_equals_pinocchio():
     _, model, _ = recursive_model('base_panda')
     assert model.size == 10
     check_against_pinocchio(model, pin, _pin_reference('base_panda'), seed=10)
+
+
+def test_random_rigid_with_unaligned_prismatic_joints_equals_pinocchio():
+    """Random axes and origins, a prismatic joint on a random axis in each arm."""
+    pin = _pin()
+    system, model, _ = recursive_model('random_rigid')
+    assert [j.type for j in system.large_arm.moving_joints][0] == 'prismatic'
+    check_against_pinocchio(model, pin, _pin_reference('random_rigid'), seed=5)
 
 
 def test_cache_hit_and_report():
