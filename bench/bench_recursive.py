@@ -25,10 +25,12 @@ System              N    Chain
 ``ur10_ur5_ur5``    18   UR10 + UR5 (one large arm) carrying a UR5
 ==================  ===  ============================================================
 
-Another benchmark calls :func:`rows` (``python -m bench.run --scale`` does): it returns
-one dict per system with ``system``, ``size``, ``build_seconds`` (generate, compile,
-total wall time; ``cpu``: CPU seconds of the build, compilers included, which the load of
-a shared machine does not inflate), ``ours_seconds``, ``pinocchio_seconds``, ``ratio``, ``max_relative_error``.
+Another benchmark may call :func:`rows` (``bench.bench_scale``, behind ``python -m
+bench.run --scale``, times the route itself through ``build_model(route='recursive')``):
+one dict per system with ``system``, ``size``, ``build_seconds`` (generate, compile, total
+wall time; ``cpu``: CPU seconds of the build, compilers included, which the load of a
+shared machine does not inflate), ``ours_seconds``, ``pinocchio_seconds``, ``ratio``,
+``max_relative_error``.
 
     nice -n 10 python -m bench.bench_recursive                   # every system
     nice -n 10 python -m bench.bench_recursive panda base_panda  # some

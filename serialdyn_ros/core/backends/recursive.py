@@ -6,8 +6,9 @@ from the composite first moments for ``G``, Echeandia & Wensing's Christoffel-co
 ``C``) run once on symbolic temporaries, specialised to the robot's numbers, and print as
 straight-line C with the ABI and the translation units of
 :mod:`serialdyn_ros.core.codegen` (``sd_prepare``, ``sd_constant``, ``sd_mass_gravity``,
-``sd_terms``, the batch kernels, ``sd_blocks``, ``sd_energy``, ``sd_layout``), so :class:`~serialdyn_ros.core.backends.c.CompiledKernels`
-and :class:`~serialdyn_ros.core.evaluate.NumericModel` use it unchanged.  ``K = 0`` and
+``sd_terms``, the batch kernels, ``sd_blocks``, ``sd_energy``, ``sd_layout``), so
+:class:`~serialdyn_ros.core.backends.c.CompiledKernels` and
+:class:`~serialdyn_ros.core.evaluate.NumericModel` use it unchanged.  ``K = 0`` and
 ``B = 1`` (rigid chains: every coordinate is a joint).
 
 ========================  =============================================================
@@ -26,7 +27,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import symengine as se
 
-from . import c
+from . import c, KernelBuild, Progress
 from .. import codegen, recursive
 from ..c_runtime import BLOCK_TEMPLATE, HEADER, MASS_GRAVITY_TEMPLATE, TERMS_TEMPLATE
 from ..description import System
@@ -317,9 +318,9 @@ int sd_vector_math(void)
     return codegen.GeneratedSource('\n'.join(out), layout), info
 
 
-def build(system: System, method: str = 'composed', progress=None):
-    """Return a ``KernelBuild`` of ``system`` by the recursive route (C backend only)."""
-    from . import KernelBuild
+def build(system: System, method: str = 'composed',
+          progress: Optional[Progress] = None) -> KernelBuild:
+    """Return the :class:`KernelBuild` of ``system`` by the recursive route (C backend)."""
     progress = progress or (lambda stage, seconds: None)
     seconds: Dict[str, float] = {}
     mark = time.perf_counter()
