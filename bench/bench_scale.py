@@ -404,7 +404,7 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
         if 'error' in r:
             table_rows.append((r['label'], str(r['n']), '-', r['error'], '-', '-', '-', '-',
                                '-', '-', '-', _load_text(r.get('load')),
-                               *('-' for _ in routes)))
+                               *(_route_text(r.get('routes', {}).get(c)) for c in routes)))
             continue
         cold = r['cold']
         level = r['optimisation'] + (' (fallback)' if r['compile_note'] else '')
