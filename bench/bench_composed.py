@@ -59,19 +59,21 @@ def _relative(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def compare(system, states: int = 200, rounds: int = 5, seed: int = 0,
-            pinocchio: bool = True) -> Dict[str, object]:
+            pinocchio: bool = True,
+            routes: Sequence[str] = ('composed', 'expanded')) -> Dict[str, object]:
     """
     Return the figures of both routes (and Pinocchio) for ``system``.
 
     Keys: ``size``, ``build_seconds`` (per route: derive, generate, compile, total),
     ``per_state`` (seconds per state: ``expanded``, ``composed``, ``pinocchio`` when rigid),
     ``agreement`` (largest relative difference, composed vs expanded and vs Pinocchio).
+    ``routes`` may leave out ``expanded`` (a long cold build), never ``composed``.
     """
     from serialdyn_ros.core.pipeline import build_model
     from serialdyn_ros.core.route_choice import time_per_state
 
     models, build = {}, {}
-    for route in ('composed', 'expanded'):
+    for route in routes:
         start = time.perf_counter()
         model, report = build_model(system, cache_dir=None, backend='c', route=route)
         build[route] = dict(report.seconds, total=time.perf_counter() - start,
@@ -80,8 +82,8 @@ def compare(system, states: int = 200, rounds: int = 5, seed: int = 0,
     n = models['composed'].size
     rng = np.random.default_rng(seed)
     batch = rng.normal(size=(states, 3, n)) * 0.5
-    agreement = {'composed_vs_expanded': 0.0}
-    for q, qd, qdd in batch[:20]:
+    agreement = {'composed_vs_expanded': 0.0 if 'expanded' in models else float('nan')}
+    for q, qd, qdd in batch[:20] if 'expanded' in models else ():
         a, b = (models[r].evaluate(q, qd, qdd) for r in ('composed', 'expanded'))
         for term in ('M', 'C', 'G', 'tau'):
             agreement['composed_vs_expanded'] = max(agreement['composed_vs_expanded'],
@@ -126,30 +128,42 @@ def _pinocchio_timer(system, model, batch, agreement):
     return run
 
 
-def rows(names: Sequence[str], quick: bool) -> list:
-    """Return the table rows of the systems ``names``."""
+def rows(names: Sequence[str], quick: bool, composed_only: Sequence[str] = ()) -> list:
+    """Return the table rows of the systems ``names`` (``composed_only``: no expanded)."""
     out = []
     for name in names:
+        routes = ('composed',) if name in composed_only else ('composed', 'expanded')
         figures = compare(load_system(name), states=30 if quick else 200,
-                          rounds=2 if quick else 5)
+                          rounds=2 if quick else 5, routes=routes)
         per, build = figures['per_state'], figures['build_seconds']
         pin_time = per.get('pinocchio')
 
         def ratio(route: str) -> str:
-            return f'{per[route] / pin_time:.2f}' if pin_time else '-'
+            return f'{per[route] / pin_time:.2f}' if pin_time and route in per else '-'
         agree = figures['agreement']
         out.append((label(name), figures['size'],
-                    f"{per['expanded'] * 1e6:.2f}", f"{per['composed'] * 1e6:.2f}",
+                    _us(per, 'expanded'), _us(per, 'composed'),
                     f'{pin_time * 1e6:.2f}' if pin_time else '-',
                     ratio('expanded'), ratio('composed'),
-                    _build_text(build['expanded']), _build_text(build['composed']),
-                    f"{agree['composed_vs_expanded']:.1e}",
-                    f"{agree.get('composed_vs_pinocchio', float('nan')):.1e}"))
+                    _build_text(build.get('expanded')), _build_text(build['composed']),
+                    _agreement(agree, 'composed_vs_expanded'),
+                    _agreement(agree, 'composed_vs_pinocchio')))
         print(out[-1], flush=True)
     return out
 
 
-def _build_text(build: Dict[str, object]) -> str:
+def _us(per: Dict[str, float], route: str) -> str:
+    return f'{per[route] * 1e6:.2f}' if route in per else 'not built'
+
+
+def _agreement(agree: Dict[str, float], key: str) -> str:
+    value = agree.get(key, float('nan'))
+    return '-' if value != value else f'{value:.1e}'
+
+
+def _build_text(build) -> str:
+    if build is None:
+        return 'not built'
     text = f"{build['total']:.1f}"
     level = build.get('optimisation')
     return text if level in ('', '-O2') else f'{text} ({level})'
@@ -166,9 +180,11 @@ def main(argv=None) -> int:
     common.add_common_arguments(parser)
     parser.add_argument('--systems', default='case51,case52,mobile_ur5,ur10_ur5',
                         help='comma-separated: case52 or names of bench/scale_systems.py')
+    parser.add_argument('--composed-only', default='',
+                        help='comma-separated systems whose expanded route is not built')
     args = parser.parse_args(argv)
     names = [s for s in args.systems.split(',') if s]
-    table = common.table(rows(names, args.quick), HEADER)
+    table = common.table(rows(names, args.quick, args.composed_only.split(',')), HEADER)
     load = os.getloadavg()
     body = (table + f'\n\nPer state: `evaluate(q, qd, qdd, out=)` (M, C, G, K q, tau), '
             f'Pinocchio: crba + computeCoriolisMatrix + computeGeneralizedGravity; cold '
@@ -176,7 +192,8 @@ def main(argv=None) -> int:
             f'back).  Load average {load[0]:.1f} / {load[1]:.1f}.')
     print(body)
     common.publish(args, 'composed', 'Evaluation routes: expanded vs composed at evaluation '
-                   'time', body, 'python -m bench.bench_composed --systems ' + args.systems)
+                   'time', body, 'python -m bench.bench_composed --systems ' + args.systems
+                   + (f' --composed-only {args.composed_only}' if args.composed_only else ''))
     return 0
 
 
