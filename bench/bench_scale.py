@@ -392,6 +392,17 @@ def _targets(rows: List[Dict[str, Any]], exponents: Dict[str, Optional[float]]) 
     return out
 
 
+def _commit() -> str:
+    """Return the commit measured (``SERIALDYN_COMMIT`` in a snapshot without .git)."""
+    if os.environ.get('SERIALDYN_COMMIT'):
+        return os.environ['SERIALDYN_COMMIT']
+    try:
+        return subprocess.run(['git', '-C', str(common.ROOT), 'rev-parse', '--short', 'HEAD'],
+                              capture_output=True, text=True, timeout=10).stdout.strip() or '?'
+    except (OSError, subprocess.SubprocessError):
+        return '?'
+
+
 def render(rows: List[Dict[str, Any]], timeout: float) -> str:
     """Return the Markdown body of the scale section."""
     routes = sorted({c for r in rows for c in r.get('routes', {})})
@@ -432,7 +443,7 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
     agree = max((r['agreement'] for r in built), default=float('nan'))
     lanes = sorted({r['lanes'] for r in built})
     threads = sorted({r['threads'] for r in built})
-    body = [common.table(table_rows, header), '',
+    body = [f'Code: commit {_commit()}.', '', common.table(table_rows, header), '',
             'Targets (issue 15):', *[f'- {t}' for t in _targets(rows, exponents)], '',
             f'Growth exponents (least squares of log figure over log N, {len(built)} systems'
             f'): {fits or "not fitted"}.', '',
