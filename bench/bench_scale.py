@@ -494,14 +494,20 @@ def main(argv=None) -> int:
     cache_dir = args.cache or default_cache_dir()
     if args.build_one:
         return build_one(args.build_one, cache_dir, args.method, args.route)
-    rows = [measure(name, cache_dir, args.timeout, args.quick, args.method, args.routes)
-            for name in args.systems]
-    text = render(rows, args.timeout)
-    print(text)
     command = COMMAND if args.systems == list(scale_systems.SYSTEMS) else \
         'python -m bench.bench_scale --systems ' + ' '.join(args.systems)
-    common.publish(args, 'scale', 'Scale: 6 to 18 DOF against Pinocchio (issue 15)', text,
-                   command)
+    rows: List[Dict[str, Any]] = []
+    for name in args.systems:
+        rows.append(measure(name, cache_dir, args.timeout, args.quick, args.method,
+                            args.routes))
+        # Written after every system, so that an interrupted run leaves what it measured.
+        text = render(rows, args.timeout)
+        if len(rows) < len(args.systems):
+            text += (f'\n\nIncomplete run: {len(rows)} of {len(args.systems)} systems '
+                     'measured so far.')
+        common.publish(args, 'scale', 'Scale: 6 to 18 DOF against Pinocchio (issue 15)',
+                       text, command)
+    print(text)
     return 0
 
 
