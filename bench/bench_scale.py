@@ -443,7 +443,11 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
     agree = max((r['agreement'] for r in built), default=float('nan'))
     lanes = sorted({r['lanes'] for r in built})
     threads = sorted({r['threads'] for r in built})
-    body = [f'Code: commit {_commit()}.', '', common.table(table_rows, header), '',
+    from serialdyn_ros.core.cache import code_version
+
+    body = [f'Code: commit {_commit()} (code version {code_version()[:12]}, the hash of the '
+            'sources that decide what a compiled model computes; a cache entry is reused '
+            'only under the same one).', '', common.table(table_rows, header), '',
             'Targets (issue 15):', *[f'- {t}' for t in _targets(rows, exponents)], '',
             f'Growth exponents (least squares of log figure over log N, {len(built)} systems'
             f'): {fits or "not fitted"}.', '',
