@@ -244,7 +244,8 @@ def fit_exponent(sizes: List[int], values: List[float]) -> Optional[float]:
 
 # -- the table -------------------------------------------------------------------------------
 def measure(name: str, cache_dir: str, timeout: float, quick: bool,
-            method: str = 'composed', routes: Optional[List[str]] = None) -> Dict[str, Any]:
+            method: str = 'composed', routes: Optional[List[str]] = None,
+            expanded: bool = True) -> Dict[str, Any]:
     """Build (child), load, check and time one system; return its figures."""
     from serialdyn_ros.core.pipeline import load_model
 
@@ -253,7 +254,8 @@ def measure(name: str, cache_dir: str, timeout: float, quick: bool,
     row: Dict[str, Any] = {'name': name, 'label': label, 'n': len(system.coordinate_names)}
     print(f'-- {label} ({row["n"]} DOF): building (nice -n 10, at most {timeout:.0f} s)',
           flush=True)
-    built = build_in_child(name, cache_dir, method, timeout)
+    built = build_in_child(name, cache_dir, method, timeout) if expanded else \
+        {'error': 'not run here'}
     if 'error' in built:
         row['error'] = built['error']
         row['load'] = built.get('load')
@@ -314,7 +316,8 @@ def _other_route(name: str, system, cache_dir: str, timeout: float, quick: bool,
     ours, t_mcg = common.best_of(
         rounds, common.per_call(lambda: model.evaluate(q, qd, qdd, out=data), calls),
         common.per_call(mcg, calls))
-    return {'cold': cold, 'ratio': ours / t_mcg, 'level': built['optimisation']}
+    return {'cold': cold, 'ratio': ours / t_mcg, 'level': built['optimisation'],
+            'per_state': ours}
 
 
 def _route_text(figures: Optional[Dict[str, Any]]) -> str:
@@ -362,23 +365,29 @@ def _targets(rows: List[Dict[str, Any]], exponents: Dict[str, Optional[float]]) 
         limit = 30.0 if r['n'] <= 12 else 60.0
         if r['n'] < 10:
             continue
-        if 'error' in r:
+        colds = [] if 'error' in r else [(r['cold']['total'], 'expanded')]
+        colds += [(f['cold'], route) for route, f in r.get('routes', {}).items()
+                  if 'cold' in f]
+        if not colds:
             slow.append(f'{r["label"]}: {r["error"]}')
-        elif r['cold']['total'] > limit:
-            slow.append(f'{r["label"]} {r["cold"]["total"]:.0f} s > {limit:.0f} s')
-    out.append('cold build ≤ 30 s at 12 DOF, ≤ 60 s at 18 DOF: ' + (
+        elif min(colds)[0] > limit:
+            slow.append(f'{r["label"]} {min(colds)[0]:.0f} s ({min(colds)[1]}) > '
+                        f'{limit:.0f} s')
+    out.append('cold build ≤ 30 s at 12 DOF, ≤ 60 s at 18 DOF (fastest route): ' + (
         'met' if not slow else 'NOT met (' + '; '.join(slow) + ')'))
     degraded = [r['label'] for r in built if r.get('compile_note')]
     out.append('no silent -O0: met (every degraded build is in the table, cache_status, the '
                'node log and /diagnostics' + (f': {", ".join(degraded)}' if degraded else '')
                + ')')
-    exponent = exponents.get('cold build')
+    fitted = {k: v for k, v in exponents.items() if k.endswith('cold build') and v is not None}
     out.append('growth exponent of the cold build ≤ 3: ' + (
-        'not fitted (fewer than 3 sizes built)' if exponent is None else
-        ('met' if exponent <= 3 else 'NOT met') + f' (N^{exponent:.1f})'))
+        'not fitted (fewer than 3 sizes built)' if not fitted else
+        ('met' if min(fitted.values()) <= 3 else 'NOT met') + ' (' + ', '.join(
+            f'{k} N^{v:.1f}' for k, v in fitted.items()) + ')'))
     few = [f'{r["label"]} {r["pin_loop"] / r["batch"]:.1f}×' for r in built
            if r['pin_loop'] / r['batch'] < 10]
     out.append('batch ≥ 10× a Python loop over Pinocchio at every size: ' + (
+        'not measured (the expanded route was not run)' if not built else
         'met' if not few else 'NOT met (' + ', '.join(few) + ')'))
     twelve = [r for r in built if r['n'] == 12]
     slower = [f'{r["label"]} {r["batch_threads"] * 1e6:.2f} vs {r["rnea_parallel"] * 1e6:.2f}'
@@ -388,6 +397,7 @@ def _targets(rows: List[Dict[str, Any]], exponents: Dict[str, Optional[float]]) 
         'met' if not slower else 'NOT met (' + ', '.join(slower) + ')'))
     late = [f'{r["label"]} {r["warm"]:.2f} s' for r in built if r['warm'] > 0.2]
     out.append('warm start ≤ 0.2 s (load of the cached entry): ' + (
+        'not measured (the expanded route was not run)' if not built else
         'met' if not late else 'NOT met (' + ', '.join(late) + ')'))
     return out
 
@@ -439,6 +449,12 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
         'ours per state': fit_exponent(sizes, [r['ours'] for r in built]),
         'Pinocchio MCG per state': fit_exponent(sizes, [r['mcg'] for r in built]),
     }
+    for c in routes:
+        done = [r for r in rows if 'cold' in r.get('routes', {}).get(c, {})]
+        exponents[f'{c} route cold build'] = fit_exponent(
+            [r['n'] for r in done], [r['routes'][c]['cold'] for r in done])
+        exponents[f'{c} route per state'] = fit_exponent(
+            [r['n'] for r in done], [r['routes'][c]['per_state'] for r in done])
     fits = ', '.join(f'{k} N^{v:.1f}' for k, v in exponents.items() if v is not None)
     agree = max((r['agreement'] for r in built), default=float('nan'))
     lanes = sorted({r['lanes'] for r in built})
@@ -449,8 +465,8 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
             'sources that decide what a compiled model computes; a cache entry is reused '
             'only under the same one).', '', common.table(table_rows, header), '',
             'Targets (issue 15):', *[f'- {t}' for t in _targets(rows, exponents)], '',
-            f'Growth exponents (least squares of log figure over log N, {len(built)} systems'
-            f'): {fits or "not fitted"}.', '',
+            'Growth exponents (least squares of log figure over log N over the systems '
+            f'built by each route): {fits or "not fitted"}.', '',
             f'Agreement before timing: M, C, G and τ against Pinocchio at 3 seeded states per '
             f'system, largest relative difference {agree:.1e}.  "ours" is '
             '`evaluate(q, qd, qdd, out=data)` (M, C, G, K q, τ in one call); MCG is '
@@ -490,6 +506,10 @@ def main(argv=None) -> int:
     parser.add_argument('--routes', nargs='*', default=None,
                         help='other evaluation routes to build and time (default: every one '
                              'the pipeline offers besides expanded; none: just the flag)')
+    parser.add_argument('--skip-expanded', action='store_true',
+                        help='build and time only --routes (their own section, --section)')
+    parser.add_argument('--section', default='scale',
+                        help='the docs section to write (default %(default)s)')
     parser.add_argument('--build-one', default=None, help=argparse.SUPPRESS)
     parser.add_argument('--route', default='expanded', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -500,17 +520,21 @@ def main(argv=None) -> int:
         return build_one(args.build_one, cache_dir, args.method, args.route)
     command = COMMAND if args.systems == list(scale_systems.SYSTEMS) else \
         'python -m bench.bench_scale --systems ' + ' '.join(args.systems)
+    if args.skip_expanded:
+        command = (f'python -m bench.bench_scale --skip-expanded --routes '
+                   f'{" ".join(args.routes or [])} --section {args.section}')
     rows: List[Dict[str, Any]] = []
     for name in args.systems:
         rows.append(measure(name, cache_dir, args.timeout, args.quick, args.method,
-                            args.routes))
+                            args.routes, not args.skip_expanded))
         # Written after every system, so that an interrupted run leaves what it measured.
         text = render(rows, args.timeout)
         if len(rows) < len(args.systems):
             text += (f'\n\nIncomplete run: {len(rows)} of {len(args.systems)} systems '
                      'measured so far.')
-        common.publish(args, 'scale', 'Scale: 6 to 18 DOF against Pinocchio (issue 15)',
-                       text, command)
+        title = 'Scale: 6 to 18 DOF against Pinocchio (issue 15)' + (
+            f' — route {", ".join(args.routes or [])} alone' if args.skip_expanded else '')
+        common.publish(args, args.section, title, text, command)
     print(text)
     return 0
 
