@@ -302,22 +302,26 @@ def _other_route(name: str, system, cache_dir: str, timeout: float, quick: bool,
         return {'error': built['error']}
     stored = built.get('stored_seconds') or built['seconds']
     cold = sum(float(stored.get(k, 0.0)) for k in ('derive', 'generate', 'compile'))
+    build_load = _read_records().get(built['cache_key'], {}).get('load') or (
+        built['load'] if built['cache_status'] != 'hit' else None)
     loaded = load_model(system, method=method, cache_dir=cache_dir, route=route)
     if loaded is None or loaded.report.route != route:
         return {'error': f'not used: {built.get("route_note", "")}'[:60]}
     model = loaded.model
-    agreement(system, model)
+    agree = agreement(system, model)
     n = model.size
     rng = np.random.default_rng(0)
     q, qd, qdd = rng.uniform(-1.5, 1.5, n), rng.normal(size=n), rng.normal(size=n)
     mcg, _ = pin_timers(system, q, qd, qdd)
     data = model.create_data()
     calls, rounds = (100, 5) if quick else (500, 31)
+    timing_load = os.getloadavg()
     ours, t_mcg = common.best_of(
         rounds, common.per_call(lambda: model.evaluate(q, qd, qdd, out=data), calls),
         common.per_call(mcg, calls))
     return {'cold': cold, 'ratio': ours / t_mcg, 'level': built['optimisation'],
-            'per_state': ours}
+            'per_state': ours, 'agreement': agree,
+            'load': [build_load, [timing_load, os.getloadavg()]]}
 
 
 def _route_text(figures: Optional[Dict[str, Any]]) -> str:
@@ -423,8 +427,11 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
     table_rows = []
     for r in rows:
         if 'error' in r:
+            first = next((f for f in r.get('routes', {}).values() if 'load' in f), None)
+            load = (f'{_load_text(first["load"][0])}; {_load_text(first["load"][1])}'
+                    if first else _load_text(r.get('load')))
             table_rows.append((r['label'], str(r['n']), '-', r['error'], '-', '-', '-', '-',
-                               '-', '-', '-', _load_text(r.get('load')),
+                               '-', '-', '-', load,
                                *(_route_text(r.get('routes', {}).get(c)) for c in routes)))
             continue
         cold = r['cold']
@@ -456,7 +463,9 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
         exponents[f'{c} route per state'] = fit_exponent(
             [r['n'] for r in done], [r['routes'][c]['per_state'] for r in done])
     fits = ', '.join(f'{k} N^{v:.1f}' for k, v in exponents.items() if v is not None)
-    agree = max((r['agreement'] for r in built), default=float('nan'))
+    agree = max([r['agreement'] for r in built] + [
+        f['agreement'] for r in rows for f in r.get('routes', {}).values()
+        if 'agreement' in f], default=float('nan'))
     lanes = sorted({r['lanes'] for r in built})
     threads = sorted({r['threads'] for r in built})
     from serialdyn_ros.core.cache import code_version
@@ -471,12 +480,13 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
             f'system, largest relative difference {agree:.1e}.  "ours" is '
             '`evaluate(q, qd, qdd, out=data)` (M, C, G, K q, τ in one call); MCG is '
             "Pinocchio's crba + computeCoriolisMatrix + computeGeneralizedGravity, + rnea "
-            'adds τ; both in this process, interleaved in rounds, best round.  Batch: '
-            f'{BATCH} states, ours on one thread against a Python loop over MCG, and ours on '
-            f'{"/".join(map(str, threads))} threads against `rneaInParallel` (τ only) on as '
-            'many (ratio > 1: ours faster).  The batch kernel ran '
-            f'{"/".join(map(str, lanes))} states per SIMD vector on this machine '
-            '(`sd_vector_width`: 8 with AVX-512, 4 with AVX, else 2).  Cold = the build '
+            'adds τ; both in this process, interleaved in rounds, best round.  ' + (
+                f'Batch: {BATCH} states, ours on one thread against a Python loop over MCG, '
+                f'and ours on {"/".join(map(str, threads))} threads against '
+                '`rneaInParallel` (τ only) on as many (ratio > 1: ours faster).  The batch '
+                f'kernel ran {"/".join(map(str, lanes))} states per SIMD vector on this '
+                'machine (`sd_vector_width`: 8 with AVX-512, 4 with AVX, else 2).  '
+                if built else '') + 'Cold = the build '
             'recorded in the cache entry\'s manifest (derive + generate C + compile, run '
             f'with `nice -n 10`, at most {timeout:.0f} s per system, one build at a time); '
             'warm = verifying and loading the cached entry in this process.  Load: the '
