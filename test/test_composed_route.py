@@ -213,3 +213,16 @@ def test_composed_equals_expanded_on_variants(name, c_backend):
         for term in ('M', 'C', 'G', 'tau'):
             assert_same(getattr(a, term), getattr(b, term), TOLERANCE, f'{name} {term}')
         assert_same(composed.energies(q, qd), expanded.energies(q, qd), TOLERANCE, name)
+
+
+def test_composed_with_other_values_and_gravity(routes):
+    """Parameter values and gravity change without rebuilding, as on the expanded route."""
+    system, composed, expanded = routes
+    names = sorted(system.parameters)
+    values = {name: float(system.parameters[name]) * 1.1 for name in names[:3]}
+    gravity = [0.3, -1.0, -9.0]
+    composed, expanded = (m.with_values(values, gravity=gravity) for m in (composed, expanded))
+    for q, qd, qdd in _states(composed, 5, 3):
+        a, b = composed.evaluate(q, qd, qdd), expanded.evaluate(q, qd, qdd)
+        for term in ('M', 'C', 'G', 'tau'):
+            assert_same(getattr(a, term), getattr(b, term), TOLERANCE, f'{system.name} {term}')
