@@ -378,6 +378,68 @@ def test_bad_reference_is_rejected(io, model):
     _wait_value(io, 'commands', tau, action=lambda: io['states'].publish(msg))
 
 
+def _long_setpoint(names, q_d, points):
+    """Return a zero-stamped trajectory of ``points`` points, all at ``q_d`` (1 ms apart)."""
+    traj = JointTrajectory(joint_names=list(names))
+    zeros = [0.0] * len(names)
+    traj.points = [JointTrajectoryPoint(
+        positions=[float(v) for v in q_d], velocities=zeros, accelerations=zeros,
+        time_from_start=Duration(sec=k // 1000, nanosec=(k % 1000) * 1_000_000))
+        for k in range(points)]
+    return traj
+
+
+def test_long_references_are_converted_off_the_state_path(io, model):
+    """
+    Three 10,000-point references (the default bound) in a row; states answered meanwhile.
+
+    Every state, sent one at a time, is answered (its own stamp on ~/computed_torque), with
+    the efforts of the reference in use: the earlier ones, then the newest, and never an
+    older one after the newest (receipt order).  The node answered states between the
+    newest reference's receipt and its install: the state path did not wait for the three
+    conversions (on the state thread it could not answer any).
+    """
+    points = 10_000
+    q, qd = _random_state(model, 21)
+    rng = np.random.default_rng(22)
+    targets = [rng.uniform(-1.0, 1.0, len(model.actuated)) for _ in range(3)]
+    law = ComputedTorque(model, KP, KD)
+    zero = np.zeros(len(model.actuated))
+    efforts = [law.efforts(q, qd, t, zero, zero).tau for t in targets]
+    messages = [_long_setpoint(model.actuated, t, points) for t in targets]
+    before = _describe(io['ros'])['statistics']['reference'].get('received', 0)
+    for msg in messages:
+        _publish_reference(io, msg)
+    torque = io['inbox']['torque']
+    seen = []
+
+    def answer():
+        msg = _state_msg(model.coordinates, q, qd)
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        got = torque.wait_for(lambda m: (m.header.stamp.sec, m.header.stamp.nanosec) == stamp,
+                              TIMEOUT, since=torque.mark(),
+                              action=lambda: io['states'].publish(msg), every=0.3)
+        assert got is not None, f'state {len(seen)} was not answered'
+        tau = np.asarray(got.effort)
+        match = [k for k, e in enumerate(efforts) if np.allclose(tau, e, rtol=1e-7, atol=1e-7)]
+        seen.append(match[0] if match else None)
+
+    for _ in range(2000):
+        answer()
+        if seen[-1] == 2:
+            break
+    assert seen[-1] == 2, f'the newest reference was not applied: {seen[-20:]}'
+    for _ in range(10):
+        answer()
+    newest = seen.index(2)
+    assert all(k == 2 for k in seen[newest:]), seen[newest:]
+    stats = _describe(io['ros'])['statistics']['reference']
+    assert stats['received'] == before + 3 and stats['pending'] == 0, stats
+    last = stats['last']
+    assert last['sequence'] == before + 2 and last['points'] == points, stats
+    assert last['updates_before_install'] >= 1, stats
+
+
 def test_stale_joint_states_stop_commanding(io, model):
     """Without joint_states for state_timeout (0.5 s): one zero command, then silence."""
     q, qd = _random_state(model, 13)

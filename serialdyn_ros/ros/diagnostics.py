@@ -178,4 +178,5 @@ class Diagnostics:
             'saturated': c.get('saturated', 0),
             'references': c.get('references', 0),
             'references_rejected': c.get('reference_rejected', 0),
+            'references_dropped': c.get('reference_dropped', 0),
             'update_errors': c.get('errors', 0), 'stale_stops': c.get('stale_stops', 0)})

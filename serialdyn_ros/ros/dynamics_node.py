@@ -46,7 +46,10 @@ Conventions (also in the README):
   stale joints.
 * The reference is sampled at the ``joint_states`` stamp (the node clock when it is 0); a
   trajectory with a zero stamp starts when it is received.  Before any reference the node
-  holds the first complete measured configuration.
+  holds the first complete measured configuration.  ``~/reference`` is subscribed raw: the
+  executor thread only hands the bytes to the reference thread
+  (:mod:`serialdyn_ros.ros.reference_intake`), which decodes and converts them; the state
+  path installs the result before its next sample.
 * With ``prediction_time`` > 0 the law uses the state predicted that far ahead (second
   order, under the last efforts) and the reference at the stamp plus that time, which
   compensates the zero-order hold of a sampled loop; the terms are those of the measured
@@ -102,7 +105,8 @@ from serialdyn_ros.ros.model_service import ModelService
 from serialdyn_ros.ros.modes_service import ModesContext, ModesService
 from serialdyn_ros.ros.node_parameters import NodeParameters
 from serialdyn_ros.ros.parameters import node_parameters, ParameterTable, Settings
-from serialdyn_ros.ros.reference import add_trajectory_message, TrajectoryError
+from serialdyn_ros.ros.reference import TrajectoryError
+from serialdyn_ros.ros.reference_intake import convert_receipt, Receipt, ReferenceIntake
 from serialdyn_ros.ros.runtime import Runtime, StartupError
 from serialdyn_ros.ros.service_thread import CallbackGroupThread
 
@@ -272,11 +276,13 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         self.create_subscription(JointState, 'joint_states', self.joint_states_callback,
                                  sensor, event_callbacks=SubscriptionEventCallbacks(
                                      use_default_callbacks=False))
-        # ~/reference on the executor thread: converted in a second thread, the first
-        # windows arrived late under GIL contention (the demo's start-up transient grew);
-        # max_trajectory_points bounds the time a conversion takes here instead.
+        # ~/reference raw: the state thread only hands the bytes to the reference thread,
+        # which converts them; the state path installs the arrays (ros/reference_intake).
+        self._reference_stats: Dict[str, Any] = {}
+        self._intake = ReferenceIntake(self._convert_reference)
         self.create_subscription(JointTrajectory, '~/reference', self.reference_callback,
-                                 reliable, event_callbacks=SubscriptionEventCallbacks(
+                                 reliable, raw=True,
+                                 event_callbacks=SubscriptionEventCallbacks(
                                      use_default_callbacks=False))
         self.create_service(Trigger, '~/describe', self.describe_callback)
         self._diagnostics_period = float(self.get_parameter('diagnostics_period').value)
@@ -311,6 +317,8 @@ class DynamicsNode(NodeParameters, ModelService, Node):
     def destroy_node(self) -> None:
         """Stop a build in progress, the query, reference and model threads, then destroy."""
         self._closing = True
+        if getattr(self, '_intake', None) is not None:
+            self._intake.stop()
         for name in ('_query_thread',):
             thread = getattr(self, name, None)
             if thread is not None:
@@ -350,6 +358,9 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         timeout = self._settings.state_timeout
         if timeout > 0.0 and now - state.oldest_required() > timeout:
             return
+        installed = rt.reference.take_offers()
+        if installed:
+            self._note_references(installed)
         try:
             self._update(rt, msg, start)
         except Exception as error:  # noqa: B902 - never crash on input; report instead
@@ -435,20 +446,51 @@ class DynamicsNode(NodeParameters, ModelService, Node):
                 pub.publish(out.fill(value))
 
     # -- reference ----------------------------------------------------------------------
-    def reference_callback(self, msg: JointTrajectory) -> None:
-        """Accept a desired trajectory (or setpoint) for actuated joints, by name."""
+    def reference_callback(self, data: bytes) -> None:
+        """Hand a ~/reference message (raw CDR) to the reference thread (O(1))."""
+        dropped = self._intake.submit(data, self._now(),
+                                      self._status.counters.get('updates', 0))
+        if dropped is not None:
+            self._status.count('reference_dropped')
+            self.get_logger().warning('references arrive faster than they are converted: '
+                                      f'dropped the oldest waiting one (#{dropped.sequence})',
+                                      throttle_duration_sec=5.0)
+
+    def _convert_reference(self, receipt: Receipt) -> None:
+        """Check and convert one ~/reference message (reference thread); offer it."""
+        start = time.perf_counter()
         rt = self._rt
         try:
             if rt is None:
                 raise TrajectoryError(f'no model yet (waiting for {self._topic})')
-            add_trajectory_message(rt.reference, msg, self._now,
-                                   self._settings.max_trajectory_points)
-        except TrajectoryError as error:
+            entry, points = convert_receipt(rt.reference, receipt,
+                                            self._settings.max_trajectory_points)
+        except Exception as error:  # noqa: B902 - refuse, keep the old reference, report
             self._status.count('reference_rejected')
             self.get_logger().warning(f'rejected a reference: {error}',
                                       throttle_duration_sec=5.0)
             return
+        rt.reference.offer(entry, receipt.sequence,
+                           (receipt, points, time.perf_counter() - start))
         self._status.count('references')
+
+    def _note_references(self, notes) -> None:
+        """Record the last installed reference's figures (state thread)."""
+        receipt, points, seconds = notes[-1]
+        stats = self._reference_stats
+        stats['installed'] = stats.get('installed', 0) + len(notes)
+        stats['last'] = last = {
+            'sequence': receipt.sequence, 'points': points, 'convert_ms': seconds * 1e3,
+            'receipt_to_install_ms': (time.monotonic() - receipt.received_monotonic) * 1e3,
+            'updates_before_install': (self._status.counters.get('updates', 0)
+                                       - receipt.updates)}
+        stats.setdefault('first', last)
+
+    def reference_statistics(self) -> Dict[str, Any]:
+        """Return the ~/reference figures for ~/describe."""
+        intake = self._intake
+        return {'received': intake.received, 'pending': intake.pending,
+                'dropped': intake.dropped, **self._reference_stats}
 
     # -- watchdog and diagnostics --------------------------------------------------------
     def timer_callback(self) -> None:
@@ -456,6 +498,10 @@ class DynamicsNode(NodeParameters, ModelService, Node):
         self._wanted_terms = [pub.get_subscription_count() > 0
                               for pub in self._term_publishers]
         self.swap_callback()
+        if self._rt is not None:
+            installed = self._rt.reference.take_offers()
+            if installed:
+                self._note_references(installed)
         if self._rt is None:
             self.get_logger().warning(f'waiting for the robot description on {self._topic} '
                                       '(no outputs until it arrives)',

@@ -133,6 +133,7 @@ class ModelService:
                 'refusal': s.refusal,
                 'stale_joints': list(s.stale_joints),
                 'source_switches': rt.state.switched(),
+                'reference': self.reference_statistics(),
             },
         })
         return doc

@@ -18,8 +18,9 @@ Name                Shape       Meaning
 
 from __future__ import annotations
 
+from collections import deque
 import math
-from typing import Any, Callable, Dict, Optional, Sequence, Tuple
+from typing import Any, Callable, Deque, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -42,9 +43,12 @@ class ReferenceTracker:
         self.hold = np.zeros(size)
         self._entries: Dict[int, Tuple[np.ndarray, np.ndarray, np.ndarray,
                                        Optional[np.ndarray], Optional[np.ndarray]]] = {}
+        #: per joint, the order of the entry it follows (-1: it holds)
         self._source = np.full(size, -1, dtype=int)
         self._next_id = 0
         self._zero = np.zeros(size)
+        #: entries prepared in another thread: (order, entry, note), see :meth:`offer`
+        self._offers: Deque[Tuple[int, Tuple[Any, ...], Any]] = deque()
 
     @property
     def active(self) -> bool:
@@ -112,16 +116,51 @@ class ReferenceTracker:
         idx = np.array([self.index[n] for n in names], dtype=int)
         return (idx, start + times, pos, vel, acc)
 
-    def install(self, entry: Tuple[Any, ...]) -> None:
-        """Take over the joints of a trajectory from :meth:`prepare` (cheap: no conversion)."""
+    def install(self, entry: Tuple[Any, ...], order: Optional[int] = None) -> None:
+        """
+        Take over the joints of a trajectory from :meth:`prepare` (cheap: no conversion).
+
+        ``order`` is the trajectory's place in the order of receipt (default: after every
+        one installed so far).  A joint follows the entry of the highest order that names
+        it, so an entry installed late never takes a joint from a newer one.
+        """
         idx = entry[0]
-        entry_id = self._next_id
-        self._next_id += 1
-        self._entries[entry_id] = entry
-        self._source[idx] = entry_id
+        if order is None:
+            order = self._next_id
+        self._next_id = max(self._next_id, order + 1)
+        mine = self._source[idx] < order
+        if not mine.any():
+            return
+        self._entries[order] = entry
+        self._source[idx[mine]] = order
         live = set(self._source.tolist())
         for old in [k for k in self._entries if k not in live]:
             del self._entries[old]
+
+    def offer(self, entry: Tuple[Any, ...], order: int, note: Any = None) -> None:
+        """
+        Queue an entry prepared in another thread; :meth:`take_offers` installs it.
+
+        Safe from any thread (one ``deque.append``); ``note`` comes back from
+        :meth:`take_offers`.
+        """
+        self._offers.append((order, entry, note))
+
+    def take_offers(self) -> Sequence[Any]:
+        """
+        Install the offered entries (the sampling thread; cheap); return their notes.
+
+        Each is installed with its ``order`` (see :meth:`install`).
+        """
+        offers = self._offers
+        if not offers:
+            return ()
+        notes = []
+        while offers:
+            order, entry, note = offers.popleft()
+            self.install(entry, order)
+            notes.append(note)
+        return notes
 
     def sample(self, t: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return desired ``(positions, velocities, accelerations)`` at time ``t``."""
@@ -175,13 +214,19 @@ def prepare_trajectory_message(tracker: ReferenceTracker, msg: Any, now: Callabl
 
 def _rows(rows: Sequence[Sequence[float]], count: int, width: int, what: str,
           required: bool) -> Optional[np.ndarray]:
-    lengths = {len(r) for r in rows}
+    if isinstance(rows, np.ndarray) and rows.ndim == 2:      # decoded: one array
+        lengths = {rows.shape[1]} if len(rows) else set()
+    else:
+        lengths = {len(r) for r in rows}
     if not required and lengths == {0}:
         return None
     if lengths != {width}:
         raise TrajectoryError(f'every point needs {width} {what}'
                               + ('' if required else ' (or none at all)'))
-    arr = np.array([np.asarray(r, dtype=float) for r in rows]).reshape(count, width)
+    if isinstance(rows, np.ndarray):
+        arr = rows.astype(float, copy=False).reshape(count, width)
+    else:
+        arr = np.array([np.asarray(r, dtype=float) for r in rows]).reshape(count, width)
     if not np.all(np.isfinite(arr)):
         raise TrajectoryError(f'{what} must be finite')
     if not np.abs(arr).max() <= STATE_LIMIT:
