@@ -33,6 +33,8 @@ from systems import assert_same
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIGS = ('mobile_manipulator', 'macro_micro', 'mobile_ur5')
+# built at -O0 (the -O2 library of the others is what build_model hands out)
+O0_CONFIGS = ('mobile_ur5',)
 TOLERANCE = 1e-12
 STATES = 8
 
@@ -53,9 +55,23 @@ def _config(name):
 def routes(request, c_backend):
     """Return (system, composed-route model, expanded closed form by the lambda backend)."""
     system = _config(request.param)
+    if request.param in O0_CONFIGS:
+        return system, _composed_at_O0(system), compile_model(compose(system), backend='lambda')
     built = build_model(system, backend='c', route='composed')
     assert built.report.route == 'composed', built.report.route_note
     return system, built.model, compile_model(compose(system), backend='lambda')
+
+
+def _composed_at_O0(system):
+    """Return the composed route's model compiled at -O0 (where only the numbers matter)."""
+    from serialdyn_ros.core.backends.composed import build_composed_kernels
+    from serialdyn_ros.core.clamped_mass import tip_loads
+    from serialdyn_ros.core.evaluate import NumericModel
+    from serialdyn_ros.core.pipeline import arm_model, symbolic_model
+    loads = tip_loads(system)
+    build = build_composed_kernels(symbolic_model(system), arm_model(system.large_arm, loads),
+                                   arm_model(system.small_arm, loads), levels=('-O0',))
+    return NumericModel(build.kernels, build.info, system)
 
 
 def _states(model, seed, count=STATES):
@@ -147,20 +163,13 @@ def ur10_ur5(c_backend):
     pytest.importorskip('pinocchio')
     sys.path.insert(0, REPO)
     from bench import scale_systems
-    from serialdyn_ros.core.backends.composed import build_composed_kernels
-    from serialdyn_ros.core.clamped_mass import tip_loads
     from serialdyn_ros.core.description import DescriptionError
-    from serialdyn_ros.core.evaluate import NumericModel
-    from serialdyn_ros.core.pipeline import arm_model, symbolic_model
     try:
         system = scale_systems.load('ur10_ur5')
     except DescriptionError as error:     # example-robot-data not installed
         pytest.skip(str(error))
-    loads = tip_loads(system)
     # Only the numbers matter here: -O0 compiles in a fraction of the -O2 time.
-    build = build_composed_kernels(symbolic_model(system), arm_model(system.large_arm, loads),
-                                   arm_model(system.small_arm, loads), levels=('-O0',))
-    return system, NumericModel(build.kernels, build.info, system)
+    return system, _composed_at_O0(system)
 
 
 def test_composed_equals_pinocchio_at_12_dof(ur10_ur5):
@@ -198,15 +207,8 @@ VARIANTS = ('prismatic_flexible', 'flexible_small', 'stiffening_small', 'fixed_f
 def test_composed_equals_expanded_on_variants(name, c_backend):
     """The composed route equals the expanded closed form on the description variants."""
     import systems
-    from serialdyn_ros.core.backends.composed import build_composed_kernels
-    from serialdyn_ros.core.clamped_mass import tip_loads
-    from serialdyn_ros.core.evaluate import NumericModel
-    from serialdyn_ros.core.pipeline import arm_model, symbolic_model
     system = systems.build(name)
-    loads = tip_loads(system)
-    build = build_composed_kernels(symbolic_model(system), arm_model(system.large_arm, loads),
-                                   arm_model(system.small_arm, loads), levels=('-O0',))
-    composed = NumericModel(build.kernels, build.info, system)
+    composed = _composed_at_O0(system)
     expanded = compile_model(compose(system), backend='lambda')
     for q, qd, qdd in _states(composed, 4, 4):
         a, b = composed.evaluate(q, qd, qdd), expanded.evaluate(q, qd, qdd)
