@@ -365,3 +365,21 @@ def test_value_check_reads_no_file(tmp_path, monkeypatch):
     with pytest.raises(DescriptionError, match=r'large_arm\.joints\[2\]\.link\.inertia: '
                                                r'must be positive semi-definite.* I3z = -1'):
         system.with_values({'I3z': -1.0})
+
+
+@pytest.mark.integration
+def test_node_builds_the_recursive_route(installed_prefix, work, ros, expected):
+    """route = recursive: built in the child (no derivation); efforts and M = the core's."""
+    process = _start(installed_prefix, work, 'recursive_node',
+                     dict(system_file=str(MOBILE_UR5), route='recursive'))
+    try:
+        _wait_service(ros, process, 'recursive_node')
+        ros_helpers.wait_until(lambda: _describe(ros, 'recursive_node') is not None,
+                               BUILD_TIMEOUT, 'the recursive model', every=0.5)
+        doc = _describe(ros, 'recursive_node')
+        assert doc['model']['route'] == 'recursive', doc['model']
+        assert doc['model']['derivation_seconds'] == 0.0
+        _check_efforts(ros, 'recursive_node', expected, seed=67, timeout=BUILD_TIMEOUT)
+        _log_has(process, 'route: recursive')
+    finally:
+        assert process.stop(signal.SIGINT) == 0, process.output()

@@ -228,6 +228,19 @@ def test_cache_hit_and_report():
     assert_allclose(again.mass_matrix(q), model.mass_matrix(q), rtol=0, atol=0)
 
 
+def test_child_build_reports_the_route():
+    """The build worker's protocol (what the node uses) carries the route and its key."""
+    from serialdyn_ros.core.build_worker import build_in_child
+    from serialdyn_ros.core.description import read_document
+    system, model, _ = recursive_model('mobile_manipulator')
+    path = os.path.join(CONFIG, 'mobile_manipulator.yaml')
+    built = build_in_child(read_document(path), path, system=system, cache_dir=_CACHE,
+                           route='recursive')
+    assert built.report.route == 'recursive' and built.report.cache_status == 'hit'
+    q = np.linspace(-1, 1, model.size)
+    assert_allclose(built.model.mass_matrix(q), model.mass_matrix(q), rtol=0, atol=0)
+
+
 def test_route_choice():
     """auto: recursive for rigid systems of 7+ coordinates with C; refusals fall back."""
     ur5 = load_system(os.path.join(CONFIG, 'mobile_ur5.yaml'))

@@ -187,7 +187,8 @@ def build_in_child(document: Mapping[Any, Any], source: Optional[str], *, system
                    timeout: Optional[float] = None,
                    should_stop: Optional[Callable[[], bool]] = None,
                    progress: Optional[Progress] = None,
-                   on_start: Optional[Callable[[ChildBuild], None]] = None):
+                   on_start: Optional[Callable[[ChildBuild], None]] = None,
+                   route: str = 'expanded'):
     """
     Build the model of ``document`` in a child process and return it, loaded here.
 
@@ -195,13 +196,13 @@ def build_in_child(document: Mapping[Any, Any], source: Optional[str], *, system
     it is None or unusable the entry goes to a private temporary directory, removed once
     loaded.  ``system`` is the document's System when the caller has it already.
     ``on_start`` is given the :class:`ChildBuild` (e.g. to kill it from another
-    thread).  Return the :class:`~serialdyn_ros.core.pipeline.BuiltModel` (model and
+    thread); ``route`` is :func:`~serialdyn_ros.core.pipeline.build_model`'s.  Return the :class:`~serialdyn_ros.core.pipeline.BuiltModel` (model and
     report) with the child's ``cache_status``/``cache_note``/``seconds``.  Raise
     :class:`~serialdyn_ros.core.description.DescriptionError` for a bad document,
     :class:`BuildError` when the child failed or was stopped, and ValueError when the C
     backend is not available (nothing can be handed over: build in-process instead).
     """
-    from . import cache, compiler, pipeline
+    from . import pipeline
     from .backends import resolve_backend
     from .description import system_from_document
 
@@ -212,17 +213,18 @@ def build_in_child(document: Mapping[Any, Any], source: Optional[str], *, system
     private = tempfile.mkdtemp(prefix='serialdyn-build-')
     try:
         child = ChildBuild({'job': 'build', 'document': document, 'source': source,
-                            'method': method, 'cache_dir': cache_dir,
+                            'method': method, 'route': route, 'cache_dir': cache_dir,
                             'fallback_dir': os.path.join(private, 'cache')})
         if on_start is not None:
             on_start(child)
         done = child.wait(timeout, should_stop, progress)
         key = str(done.get('key'))
-        keys = [cache.cache_key(system, method, 'c', level) for level in compiler.LADDER]
+        keys = pipeline.cache_keys(system, method, route)
         if key not in keys:
             raise BuildError('the build process derived another description (cache key '
                              f'{key[:12]}, expected {keys[0][:12]})')
-        built = pipeline.load_model(system, method=method, cache_dir=str(done['cache_dir']))
+        built = pipeline.load_model(system, method=method, cache_dir=str(done['cache_dir']),
+                                    route=route)
         if built is None or built.report.cache_key != key:
             raise BuildError(f'the entry {key[:12]} stored by the build process could not '
                              'be loaded')
@@ -391,6 +393,7 @@ def _build(request: Mapping[str, Any], emit: Callable[[Dict[str, Any]], None]) -
 
     system = system_from_document(request['document'], source=request.get('source'))
     method = str(request.get('method', 'composed'))
+    route = str(request.get('route', 'expanded'))
 
     def progress(stage: str, seconds: Optional[float]) -> None:
         emit({'event': 'stage', 'stage': stage, 'seconds': seconds})
@@ -405,7 +408,8 @@ def _build(request: Mapping[str, Any], emit: Callable[[Dict[str, Any]], None]) -
         problem = cache.prepare_root(str(primary))
         if not problem:
             report = pipeline.build_model(system, method=method, cache_dir=str(primary),
-                                          backend='c', progress=progress).report
+                                          backend='c', progress=progress,
+                                          route=route).report
             if report.cache_status in ('hit', 'stored', 'rebuilt', 'kept'):
                 return done(str(primary), report, report.cache_status, report.cache_note)
             if report.cache_status == 'unsupported':
@@ -414,7 +418,7 @@ def _build(request: Mapping[str, Any], emit: Callable[[Dict[str, Any]], None]) -
         else:
             status, note = 'unwritable', problem
     report = pipeline.build_model(system, method=method, cache_dir=fallback, backend='c',
-                                  progress=progress).report
+                                  progress=progress, route=route).report
     if report.cache_status not in ('stored', 'rebuilt', 'hit'):
         raise BuildError(f'cannot store the model in a private directory: '
                          f'{report.cache_note or report.cache_status}')

@@ -258,6 +258,14 @@ def _quiet(stage: str, seconds: Optional[float]) -> None:
     """Ignore progress."""
 
 
+def cache_keys(system: System, method: str = 'composed',
+               route: str = 'expanded') -> Tuple[str, ...]:
+    """Return the keys (one per level of the compiler's ladder) a build is stored under."""
+    route, _ = resolve_route(system, check_route(route), method, 'c')
+    return tuple(cache.cache_key(system, method, _key_backend(route), level)
+                 for level in compiler.LADDER)
+
+
 def load_model(system: System, *, method: str = 'composed', cache_dir: str,
                backend: str = 'c', route: str = 'expanded') -> Optional[BuiltModel]:
     """

@@ -238,7 +238,8 @@ class DynamicsNode(NodeParameters, ModelService, Node):
             model, report = build_model_logged(
                 doc, system, cache_dir=cache_dir, logger=self.get_logger(),
                 max_coordinates=settings.max_coordinates, timeout=timeout,
-                timeout_parameter=parameter, what=what, should_stop=self._stopping)
+                timeout_parameter=parameter, what=what, should_stop=self._stopping,
+                route=self.get_parameter('route').value)
         except (LimitError, BuildError) as error:
             raise StartupError(str(error)) from None
         return Runtime(doc, system, model, report, self._settings.command_joints,

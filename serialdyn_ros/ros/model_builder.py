@@ -58,19 +58,21 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
                        logger: Any, max_coordinates: int, timeout: float,
                        timeout_parameter: str, what: str = 'model',
                        should_stop: Optional[Callable[[], bool]] = None,
-                       on_start: Optional[Callable[[Any], None]] = None):
+                       on_start: Optional[Callable[[Any], None]] = None,
+                       route: str = 'expanded'):
     """
     Return ``(model, report)`` of ``system`` (cache hit, or built in a child process).
 
     ``document`` is the loaded description (URDF arms expanded) of ``system``;
     ``cache_dir`` '' means no cache; ``timeout`` <= 0 means none, and the timeout message
-    names ``timeout_parameter``.  Raise :class:`LimitError`, :class:`BuildError` (the child
+    names ``timeout_parameter``; ``route`` is the evaluation route
+    (:func:`serialdyn_ros.core.pipeline.build_model`).  Raise :class:`LimitError`, :class:`BuildError` (the child
     failed, timed out or was stopped) or ``DescriptionError``.
     """
     check_limits(system, max_coordinates)
     size = len(system.coordinate_names)
     if cache_dir:
-        found = pipeline.load_model(system, cache_dir=cache_dir)
+        found = pipeline.load_model(system, cache_dir=cache_dir, route=route)
         if found is not None:
             logger.info(f'{what}: {system.name!r} loaded from the model cache in '
                         f'{found.report.seconds["load"] * 1e3:.0f} ms')
@@ -101,7 +103,7 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
         built = build_worker.build_in_child(
             document, system.source, system=system, cache_dir=cache_dir or None,
             timeout=timeout if timeout > 0 else None, should_stop=should_stop,
-            progress=progress, on_start=started)
+            progress=progress, on_start=started, route=route)
     except build_worker.BuildTimeout:
         raise build_worker.BuildTimeout(
             f'building {system.name!r} ({size} coordinates) was stopped after '
@@ -112,9 +114,11 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
             raise
         logger.warning(f'{what}: {error}; building in this process (it does not answer '
                        'until the build ends)')
-        return pipeline.build_model(system, cache_dir=cache_dir or None, progress=progress)
+        return pipeline.build_model(system, cache_dir=cache_dir or None, progress=progress,
+                                    route=route)
     logger.info(f'{what}: {system.name!r} built in {time.monotonic() - start:.1f} s '
-                f'({"; ".join(ended)}; cache: {built.report.cache_status})')
+                f'({"; ".join(ended)}; cache: {built.report.cache_status}; route: '
+                f'{built.report.route})')
     warn_degraded(built.report, system, document, cache_dir, logger, what)
     return built
 

@@ -110,6 +110,8 @@ class ModelService:
                 'description_sha256': rt.description_hash,
                 'model_hash': _model_hash(rt),
                 'method': rt.report.method,
+                'route': rt.report.route,
+                'route_note': rt.report.route_note,
                 'backend': rt.model.backend,
                 'cache_status': rt.cache_status,
                 'cache_note': rt.cache_note,

@@ -25,6 +25,7 @@ from rclpy.parameter import Parameter
 
 from serialdyn_ros.core.control import DEFAULT_MAX_CONDITION, GAIN_LIMIT
 from serialdyn_ros.core.queries import DEFAULT_MAX_POINTS as DEFAULT_MAX_TRAJECTORY_POINTS
+from serialdyn_ros.core.route_choice import ROUTES
 from serialdyn_ros.core.value_checks import (
     check_gravity, check_number, ValueCheckError, VALUE_LIMIT)
 from serialdyn_ros.ros.common import (
@@ -157,6 +158,12 @@ def _executor(value: Any) -> str:
     return value
 
 
+def _route(value: Any) -> str:
+    if value not in ROUTES:
+        raise ValueError(f'parameter route: {value!r} is not one of {", ".join(ROUTES)}')
+    return value
+
+
 def _identity(value: Any) -> Any:
     return value
 
@@ -239,6 +246,15 @@ def node_parameters() -> Tuple[ParameterSpec, ...]:
         _spec('cache_dir', Type.STRING, default_cache_dir(),
               'Directory of the derived-model cache ("" = no cache).' + RELOAD_NOTE,
               read_only=True),
+        _spec('route', Type.STRING, 'expanded',
+              'Evaluation route of the model: expanded (the closed form of the whole chain), '
+              "composed (each arm's own kernel, the coupling assembled at evaluation time), "
+              'recursive (rigid chains: the recursive rigid-body algorithms as straight-line '
+              'C, nothing derived) or auto (recursive for a rigid system of 7 or more '
+              'coordinates, else the faster of expanded and composed, measured); a route '
+              'that cannot apply falls back to expanded with the reason in the log.'
+              + RELOAD_NOTE, read_only=True, check=_route,
+              constraints='one of: ' + ', '.join(ROUTES)),
         _spec('command_joints', Type.STRING_ARRAY, [],
               'Joint order of ~/commands (default: the actuated joints in model order); '
               'every name must be actuated by the model. Read-only.', read_only=True,
