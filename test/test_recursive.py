@@ -40,6 +40,8 @@ if ROOT not in sys.path:
 CONFIG = os.path.join(ROOT, 'config')
 RELATIVE = 1e-12
 STATES = 4
+# built at -O0 (only the numbers matter; the others go through build_model at -O2)
+AT_O0 = ('fixed_joints', 'random_rigid', 'base_panda')
 _CACHE = tempfile.mkdtemp(prefix='serialdyn-test-recursive-')
 atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 
@@ -61,6 +63,11 @@ def recursive_model(name: str):
             system = bench_recursive.system(name)
         except Exception as error:  # noqa: BLE001 -- example-robot-data missing
             pytest.skip(f'{name}: {error}')
+    if name in AT_O0:
+        from serialdyn_ros.core.backends import recursive as backend
+        from serialdyn_ros.core.evaluate import NumericModel
+        build = backend.build(system, levels=('-O0',))
+        return system, NumericModel(build.kernels, build.info, system), None
     model, report = build_model(system, route='recursive', cache_dir=_CACHE)
     return system, model, report
 
@@ -92,7 +99,8 @@ EXPANDED_CASES = [
 def test_recursive_equals_expanded(name, method, values):
     """M, C, G, K q, tau, the four blocks and the energies agree to 1e-12 relative."""
     _, ours, report = recursive_model(name)
-    assert report.route == 'recursive' and ours.info.method == 'composed'
+    assert report is None or report.route == 'recursive'
+    assert ours.info.method == 'composed'
     reference = expanded_model(name, method)
     compare_models(ours, reference)
     # Parameters stay run-time inputs of the recursive kernels, gravity too.

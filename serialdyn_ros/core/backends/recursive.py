@@ -22,13 +22,15 @@ Call                      Returns
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import symengine as se
 
 from . import c, KernelBuild, Progress
-from .. import codegen, recursive
+from .. import codegen, compiler, recursive
 from ..c_runtime import BLOCK_TEMPLATE, HEADER, MASS_GRAVITY_TEMPLATE, TERMS_TEMPLATE
 from ..description import System
 from ..expressions import symbol
@@ -318,9 +320,14 @@ int sd_vector_math(void)
     return codegen.GeneratedSource('\n'.join(out), layout), info
 
 
-def build(system: System, method: str = 'composed',
-          progress: Optional[Progress] = None) -> KernelBuild:
-    """Return the :class:`KernelBuild` of ``system`` by the recursive route (C backend)."""
+def build(system: System, method: str = 'composed', progress: Optional[Progress] = None,
+          levels: Sequence[str] = ()) -> KernelBuild:
+    """
+    Return the :class:`KernelBuild` of ``system`` by the recursive route (C backend).
+
+    ``levels`` (default: the compiler's ladder) forces optimisation levels, e.g.
+    ``('-O0',)`` where only the numbers matter; such a library is not shared.
+    """
     progress = progress or (lambda stage, seconds: None)
     seconds: Dict[str, float] = {}
     mark = time.perf_counter()
@@ -330,7 +337,14 @@ def build(system: System, method: str = 'composed',
     progress('generate', seconds['generate'])
     mark = time.perf_counter()
     progress('compile', None)
-    library, compiled = c.compile_library(source)
+    if levels:
+        fd, path = tempfile.mkstemp(prefix=f'{source.sha256[:16]}-', suffix='.so',
+                                    dir=c.private_dir())
+        os.close(fd)
+        compiled = compiler.compile_source(source.text, path, levels=tuple(levels))
+        library = c.SharedLibrary(path, owned=True)
+    else:
+        library, compiled = c.compile_library(source)
     seconds['compile'] = time.perf_counter() - mark
     progress('compile', seconds['compile'])
     return KernelBuild(c.CompiledKernels(library, info), info, source, compiled,
