@@ -324,7 +324,7 @@ def report(payload: Payload, watch: Optional[PayloadWatch], monitor, joints: Seq
                   f"after the estimator's first update (tracking time "
                   f"{converged['tracking_time']:.2f} s)")
         print('[demo]   final estimate: ' + ', '.join(
-            f'{k} {final[k]:.6g} ({errors[k]:+.3%})' for k in payload.targets))
+            f'{k} {final[k]:.8g} (relative error {errors[k]:+.1e})' for k in payload.targets))
     else:
         print('[demo]   estimate: none received from payload_estimator')
     document['rms'] = {}
