@@ -335,3 +335,27 @@ def test_demo_mcap_holds_the_run_for_an_independent_decoder(recorded_run):
         M = np.asarray(msg.data).reshape(rows, cols)
         assert_allclose(M, M.T, rtol=1e-12, atol=1e-12)
         assert np.linalg.eigvalsh(M).min() > 0.0
+
+
+@pytest.mark.integration
+def test_free_running_macro_micro_stays_bounded(installed_prefix, cache_home, tmp_path):
+    """
+    Free-running on the flexible macro/micro system, the demo picks the collocated law.
+
+    It used to diverge within seconds (the exact law pumps the modes in proportion to the
+    delay; test_collocated.py shows the cause and the fix in the core).  Here: the demo
+    says which law it runs, and the run is bounded: exit code 0 with every joint's RMS
+    under the divergence bound, unless the machine starved the loop (the dynamics node
+    then updated fewer than 100 times per second; no law holds a loop it does not run).
+    """
+    code, output, summary = _run_demo(installed_prefix, cache_home, tmp_path, 'macro_micro',
+                                      ['--realtime', '--rate', '500'])
+    assert 'collocated law' in output, output
+    assert code in (0, 1, 3), output
+    assert summary is not None, output
+    if code != 0:
+        assert summary['dynamics_node']['update_rate_hz'] < 100.0, output
+        return
+    assert summary['duration'] >= 3.0, output
+    assert all(0.0 <= v < 0.5 for v in summary['rms'].values()), output
+    assert np.isfinite(summary['max_modal']) and summary['max_modal'] < 1.0, output

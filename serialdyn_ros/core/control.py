@@ -62,6 +62,7 @@ from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
+from serialdyn_ros.core.collocated import CollocatedSolver, CONTROL_LAWS, ModalModel
 from serialdyn_ros.core.simulate import predict_ahead, taylor_prediction
 from serialdyn_ros.core.vibration import (
     damping_for, damping_indices, InertialDamping, shifted_reference)
@@ -136,6 +137,13 @@ class InverseDynamicsSolver:
         # Every coordinate actuated, in order, B = 1: tau = M a_r + h (the common rigid case).
         self._identity = (self._separable and self._B_r_inv is None and not self.f.size
                           and np.array_equal(r, np.arange(size)))
+        #: the collocated law (:mod:`serialdyn_ros.core.collocated`), or None: exact
+        self.collocated: Optional[CollocatedSolver] = None
+
+    def use_collocated(self, large_actuated: Optional[Sequence[bool]]) -> None:
+        """Use the collocated law with these large-arm joints (None: the exact law)."""
+        self.collocated = None if large_actuated is None else CollocatedSolver(
+            self.size, self.r, self.B, large_actuated, self._check_condition)
 
     def _check_condition(self, value: float, what: str) -> None:
         if not np.isfinite(value) or value > self.max_condition:
@@ -150,7 +158,9 @@ class InverseDynamicsSolver:
             return float('inf')
         return float(eig[-1] / eig[0])
 
-    def solve(self, M: np.ndarray, h: np.ndarray, a_r: np.ndarray) -> InverseDynamics:
+    def solve(self, M: np.ndarray, h: np.ndarray, a_r: np.ndarray,
+              feedforward: Optional[np.ndarray] = None,
+              modal_feedforward: Optional[np.ndarray] = None) -> InverseDynamics:
         """
         Return the efforts and accelerations that give the actuated coordinates ``a_r``.
 
@@ -161,6 +171,10 @@ class InverseDynamicsSolver:
         if cond == float('inf'):
             raise SingularityError('M is not positive definite; refusing to compute efforts')
         self._check_condition(cond, 'M')
+        if self.collocated is not None:
+            tau, qdd = self.collocated.solve(M, h, np.asarray(a_r, dtype=float), feedforward,
+                                             modal_feedforward)
+            return InverseDynamics(tau=tau, qdd=qdd, condition=cond)
         if self._identity:
             return InverseDynamics(tau=M @ a_r + h, qdd=np.array(a_r, dtype=float),
                                    condition=cond)
@@ -271,6 +285,24 @@ class ComputedTorque:
         self._micro_in_actuated = damping_indices(model)[2]
         self._last_time: Optional[float] = None
         self._buffers = (model.create_data(), model.create_data())
+        #: 'exact' or 'collocated' (:mod:`serialdyn_ros.core.collocated`)
+        self.control_law = 'exact'
+        self._modal_model: Optional[ModalModel] = None
+
+    def set_control_law(self, name: str) -> None:
+        """Use the ``exact`` or the ``collocated`` law (see :data:`CONTROL_LAWS`)."""
+        if name not in CONTROL_LAWS:
+            raise ValueError(f'control_law must be one of {", ".join(CONTROL_LAWS)}, '
+                             f'got {name!r}')
+        large = None
+        self._modal_model = None
+        if name == 'collocated':
+            coordinates = set(self.model.info.large_coordinates)
+            large = [joint in coordinates for joint in self.model.actuated]
+            if self.solver.f.size:
+                self._modal_model = ModalModel(self.model, self.actuated_index)
+        self.solver.use_collocated(large)
+        self.control_law = name
 
     def set_vibration(self, gains: Sequence[float], recenter_rate: float = 0.5,
                       max_acceleration: float = math.inf, max_offset: float = math.inf
@@ -311,6 +343,7 @@ class ComputedTorque:
         self.B = model.input_matrix()
         self.solver = InverseDynamicsSolver(model.size, self.actuated_index, self.B,
                                             self.solver.max_condition)
+        self.set_control_law(self.control_law)
         self._buffers = (model.create_data(), model.create_data())
         if self._vibration_settings is not None:
             settings, self._vibration_settings = self._vibration_settings, None
@@ -323,6 +356,8 @@ class ComputedTorque:
         self._last_time = None
         if self.vibration is not None:
             self.vibration.reset()
+        if self._modal_model is not None:
+            self._modal_model.reset()
 
     def terms(self, q: np.ndarray, qd: np.ndarray, slot: int = 0) -> Tuple[np.ndarray, ...]:
         """
@@ -404,9 +439,12 @@ class ComputedTorque:
         else:
             qp, qdp, Mp, hp = q, qd, M, h
         damping_saturated = False
+        dt = 0.0 if self._last_time is None else min(max(t - self._last_time, 0.0),
+                                                     MAX_HORIZON)
+        modal_feedforward = None
+        if self._modal_model is not None:
+            modal_feedforward = self._modal_model.update(qp, qdp, (q_d, qd_d, qdd_d), dt)
         if self.vibration is not None:
-            dt = 0.0 if self._last_time is None else min(max(t - self._last_time, 0.0),
-                                                         MAX_HORIZON)
             correction = self.vibration.update(Mp, qdp, dt)
             damping_saturated = correction.saturated
             q_d, qd_d, qdd_d = shifted_reference((q_d, qd_d, qdd_d), self._micro_in_actuated,
@@ -415,7 +453,7 @@ class ComputedTorque:
         r = self._r
         a_r = reference_acceleration(qp[r], qdp[r], q_d, qd_d, qdd_d, self.kp, self.kd)
         try:
-            tau = self.solver.solve(Mp, hp, a_r).tau
+            tau = self.solver.solve(Mp, hp, a_r, qdd_d, modal_feedforward).tau
         except SingularityError as error:
             return ControlStep(None, None, False, 'singular', str(error), measured)
         peak = np.abs(tau).max() if tau.size else 0.0

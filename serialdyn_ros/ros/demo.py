@@ -71,6 +71,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from serialdyn_ros.core.collocated import CONTROL_LAWS
 from serialdyn_ros.core.description import DescriptionError
 from serialdyn_ros.ros import demo_payload
 from serialdyn_ros.ros.common import (
@@ -169,6 +170,10 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     parser.add_argument('--diverged', type=float, default=DEFAULT_DIVERGED,
                         help='stop with exit code 3 when a one-second RMS joint error '
                              f'exceeds this (rad or m, default {DEFAULT_DIVERGED:g})')
+    parser.add_argument('--law', choices=('auto',) + CONTROL_LAWS, default='auto',
+                        help='control_law of the dynamics node (default auto: collocated '
+                             'for a free-running loop on a system with modal coordinates, '
+                             'else exact; see serialdyn_ros.core.collocated)')
     parser.add_argument('--damping', action='store_true',
                         help="damp the large arm's modes through the small arm "
                              '(vibration_damping of the dynamics node, documented defaults)')
@@ -390,8 +395,13 @@ def run(args: argparse.Namespace) -> int:
         # the zero-order hold acts on average half a period after the state; free-running,
         # the node also predicts over the state's age (latency_compensation)
         prediction = 0.5 / args.rate
+    flexible = bool(system.large_arm.modal_names + system.small_arm.modal_names)
+    law = args.law
+    if law == 'auto':
+        law = 'collocated' if args.realtime and flexible else 'exact'
     commands = {
         'dynamics_node': ['--ros-args', *common, '-p', f'kp:=[{float(kp)}]',
+                          '-p', f'control_law:={law}',
                           '-p', f'kd:=[{float(kd)}]',
                           '-p', f'prediction_time:={float(prediction)}',
                           # free-running: predict over each state's age, and a state that
@@ -414,14 +424,13 @@ def run(args: argparse.Namespace) -> int:
         print(f'demo: error: --config {config}: {error}', file=sys.stderr)
         return 2
     mode = 'free-running' if args.realtime else 'lockstep'
-    if args.realtime and not args.damping and \
-            system.large_arm.modal_names + system.small_arm.modal_names:
-        print('[demo] warning: free-running with flexible links and no --damping: the exact '
-              'inverse dynamics pumps energy into the lightly damped modes in proportion to '
-              'the transport delay (see serialdyn_ros.core.vibration); use --damping',
-              file=sys.stderr)
+    if args.realtime and law == 'exact' and flexible:
+        print('[demo] warning: free-running with flexible links and control_law exact: the '
+              'cancellation of the measured modal forces pumps energy into the modes in '
+              'proportion to the transport delay (see serialdyn_ros.core.collocated); use '
+              '--law collocated', file=sys.stderr)
     print(f'[demo] {system.name}: joints {", ".join(joints)}; kp={kp:g} kd={kd:g}, '
-          f'prediction {prediction * 1e3:g} ms; sim {args.rate:g} Hz {mode}; '
+          f'{law} law, prediction {prediction * 1e3:g} ms; sim {args.rate:g} Hz {mode}; '
           f'logs in {log_dir}', flush=True)
     processes: Dict[str, subprocess.Popen] = {}
     if args.domain_id is not None:
@@ -556,6 +565,8 @@ def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir
         failure = first_failure(processes, log_dir)
         if failure:
             print(f'[demo] error: {failure}', file=sys.stderr)
+            summary(args, monitor, executor, joints, units, time.monotonic() - start,
+                    _describe)
             return 1
         demo_payload.step(monitor, simulated)
         sender = monitor.impulse

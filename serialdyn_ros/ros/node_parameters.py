@@ -137,6 +137,7 @@ class NodeParameters:
             rt.configure(s.kp_values, s.kd_values, s.max_condition, s.max_effort,
                          s.prediction_time)
             rt.law.latency_compensation = s.latency_compensation
+            rt.law.set_control_law(s.control_law)
             rt.law.set_vibration(s.vibration_gains, s.vibration_recenter,
                                  s.vibration_max_acceleration, s.vibration_max_offset)
         except ValueError as error:

@@ -23,6 +23,7 @@ import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.parameter import Parameter
 
+from serialdyn_ros.core.collocated import CONTROL_LAWS
 from serialdyn_ros.core.control import DEFAULT_MAX_CONDITION, GAIN_LIMIT
 from serialdyn_ros.core.queries import DEFAULT_MAX_POINTS as DEFAULT_MAX_TRAJECTORY_POINTS
 from serialdyn_ros.core.route_choice import ROUTES
@@ -150,6 +151,13 @@ def _bool(name: str) -> Callable[[Any], bool]:
             raise ValueError(f'{name} must be a bool')
         return value
     return check
+
+
+def _control_law(value: Any) -> str:
+    if value not in CONTROL_LAWS:
+        raise ValueError(f'control_law must be one of {", ".join(CONTROL_LAWS)}, '
+                         f'got {value!r}')
+    return value
 
 
 def _executor(value: Any) -> str:
@@ -296,6 +304,15 @@ def node_parameters() -> Tuple[ParameterSpec, ...]:
               'stamps are on the node clock: a free-running loop), so that the law acts on '
               'the state at the time its command does (up to 0.02 s in all).',
               check=_bool('latency_compensation'), setting='latency_compensation'),
+        _spec('control_law', Type.STRING, 'exact',
+              'exact: every joint follows its reference acceleration and the modal forces '
+              "are cancelled from the measured modal state (needs a delay well below a "
+              "millisecond on a light flexible arm); collocated: the large arm's joints use "
+              'the inertia they present with the modes free and do not cancel measured '
+              'modal forces, the small arm stays exact (a free-running loop with flexible '
+              'links; serialdyn_ros.core.collocated). The same for rigid systems. '
+              'Changeable at run time.', check=_control_law, setting='control_law',
+              constraints='one of: ' + ', '.join(CONTROL_LAWS)),
         _spec('vibration_damping', Type.DOUBLE_ARRAY, [],
               "Inertial damping of the large arm's modes through the small arm "
               '(serialdyn_ros.core.vibration): gains in 1/s, one per modal coordinate of the '
@@ -360,6 +377,7 @@ class Settings:
     state_timeout: float = 0.5
     prediction_time: float = 0.0
     latency_compensation: bool = False
+    control_law: str = 'exact'
     vibration_gains: List[float] = field(default_factory=list)
     vibration_recenter: float = 0.5
     vibration_max_offset: float = 0.5

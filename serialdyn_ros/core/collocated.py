@@ -1,0 +1,200 @@
+r"""
+Collocated computed torque: a flexible large arm's joints do not cancel measured modal forces.
+
+The plant is :math:`M\ddot q + h = B\tau` (:mod:`serialdyn_ros.core.control`), with the
+coordinates split into the large arm's joints :math:`a`, its modal coordinates :math:`f`
+(unactuated) and the small arm's joints :math:`m`.  The exact law makes every joint follow
+:math:`a_r` by solving the modal rows for :math:`\ddot q_f`,
+
+.. math::
+
+    \ddot q_f = -M_{ff}^{-1}\left(M_{fa} a_a + M_{fm} a_m + h_f\right), \qquad
+    \tau_a = M_{aa} a_a + M_{am} a_m + M_{af}\ddot q_f + h_a ,
+
+so :math:`\tau_a` contains :math:`-M_{af}M_{ff}^{-1}h_f`: the elastic (and damping, gravity,
+Coriolis) forces of the modes, computed from the *measured* modal state and reflected on
+the joints.  For a light arm this path has a huge gain (``config/macro_micro.yaml``: the
+first joint's inertia is 575 kg m^2 with the modes held, 4.2 kg m^2 with them free, a ratio
+of 136), and a command that acts a delay :math:`d` after its measurement turns it into
+negative damping of the zero dynamics, growing linearly with :math:`d`
+(:mod:`serialdyn_ros.core.vibration`).  Linearising the sampled loop of macro_micro at
+1 kHz (kp 400, kd 40): the exact law grows at 0.28/s with 2 ms of delay and 1.25/s with
+5 ms; no modal damping gain stabilises it beyond about 4 ms.
+
+The collocated law keeps only the *inertial* part of the modal response in the large arm's
+efforts:
+
+.. math::
+
+    \tau_a = S_{aa}\, a_a + S_{am}\, a_m + h_a, \qquad
+    S_{a\,\cdot} = M_{a\,\cdot} - M_{af} M_{ff}^{-1} M_{f\,\cdot} ,
+
+the inertia the joints present when the modes are free to move (the Schur complement);
+:math:`h_a` holds no elastic force (the stiffness acts on the modal rows only), so the
+measured modal state reaches :math:`\tau_a` only through the small Coriolis and gravity
+terms.  The small arm then gets the exact inverse dynamics *given* :math:`\tau_a`: with
+:math:`\ddot q_m = a_m`, the rows :math:`a, f` give :math:`(\ddot q_a, \ddot q_f)` and the
+rows :math:`m` give :math:`\tau_m`:
+
+.. math::
+
+    \begin{bmatrix} M_{aa} & M_{af} \\ M_{fa} & M_{ff} \end{bmatrix}
+    \begin{bmatrix} \ddot q_a \\ \ddot q_f \end{bmatrix}
+    = \begin{bmatrix} \tau_a - h_a - M_{am} a_m \\ - h_f - M_{fm} a_m \end{bmatrix},
+    \qquad
+    \tau_m = M_{ma}\ddot q_a + M_{mf}\ddot q_f + M_{mm} a_m + h_m .
+
+So the small arm tracks exactly (it rides on whatever the large arm does), and the large
+arm's joints are a joint-space servo on their high-frequency inertia: the modal forces
+deflect them instead of being cancelled, and their PD damps the modes through the coupling
+(the classical collocated joint control of flexible arms).  Its delay robustness is that of
+a PD loop, not a linear growth in the delay: linearised as above, every pole stays in the
+left half-plane up to about 12 ms of delay at 1 kHz and 500 Hz, the modes pinned at the
+joints ring at 61 and 122 rad/s with damping ratios 0.33 and 0.19, and what is left is a
+slow swing of the large arm on its servo (1.5 rad/s, damping ratio 0.07 with kd 40: the
+large arm's bandwidth is :math:`\sqrt{k_p S_{aa}/M_{aa}}`, about 20/sqrt(136) rad/s for
+the first joint, which is why the macro arm of a macro/micro system is the coarse, slow
+one).  :func:`serialdyn_ros.core.delay_margin.delay_margin` computes these figures for a
+model, pose and gains.
+
+For a rigid system (no modal coordinates) :math:`S = M` and the law *is* the exact one.
+
+==================  ==========  ========================================================
+Symbol              Shape       Meaning
+==================  ==========  ========================================================
+``a``               n_a         the large arm's actuated joints (model order)
+``f``               n_f         the modal coordinates (unactuated)
+``m``               n_m         the small arm's actuated joints
+``a_r``             n           reference accelerations of the actuated joints
+``S``               n_a x n     large-arm rows of the Schur complement of ``M_ff``
+``tau``             n           efforts, order of the actuated joints
+==================  ==========  ========================================================
+"""
+
+from __future__ import annotations
+
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+#: The control laws of :class:`serialdyn_ros.core.control.ComputedTorque`.
+CONTROL_LAWS = ('exact', 'collocated')
+
+
+class CollocatedSolver:
+    """Solve the collocated law for ``tau`` and all accelerations, given ``a_r``."""
+
+    def __init__(self, size: int, actuated_index: Sequence[int], input_matrix: np.ndarray,
+                 large_actuated: Sequence[bool], check_condition) -> None:
+        """
+        Split the actuated joints into the large arm's (``large_actuated``) and the rest.
+
+        ``input_matrix`` must select the actuated coordinates (B_r = 1, B_f = 0);
+        ``check_condition(value, what)`` raises on an ill-conditioned matrix.
+        """
+        r = np.asarray(actuated_index, dtype=int).reshape(-1)
+        B = np.asarray(input_matrix, dtype=float)
+        taken = set(r.tolist())
+        self.f = np.array([i for i in range(size) if i not in taken], dtype=int)
+        if not np.array_equal(B[r, :], np.eye(r.size)) or np.any(B[self.f, :]):
+            raise ValueError('control_law collocated needs an input matrix that selects the '
+                             'actuated joints (B_r = 1, B_f = 0)')
+        large = np.asarray(large_actuated, dtype=bool).reshape(-1)
+        if large.size != r.size:
+            raise ValueError('large_actuated needs one flag per actuated joint')
+        self.r = r
+        self.a_in_r = np.flatnonzero(large)
+        self.m_in_r = np.flatnonzero(~large)
+        self.a = r[self.a_in_r]
+        self.m = r[self.m_in_r]
+        self.af = np.concatenate([self.a, self.f])
+        self._check = check_condition
+
+    def solve(self, M: np.ndarray, h: np.ndarray, a_r: np.ndarray,
+              feedforward: Optional[np.ndarray] = None,
+              modal_feedforward: Optional[np.ndarray] = None):
+        """
+        Return ``(tau, qdd)`` of the collocated law at ``M``, ``h`` (``M`` checked).
+
+        ``feedforward`` (the reference's own acceleration, part of ``a_r``) is applied
+        with the quasi-static modal response (``M_ar``) instead of ``S``.
+        """
+        a, f, m, af = self.a, self.f, self.m, self.af
+        a_m = a_r[self.m_in_r]
+        tau = np.empty(self.r.size)
+        if f.size:
+            coupling = M[np.ix_(a, f)] @ np.linalg.solve(M[np.ix_(f, f)], M[np.ix_(f, self.r)])
+            tau_a = M[np.ix_(a, self.r)] @ a_r - coupling @ a_r + h[a]
+            if feedforward is not None:
+                tau_a += coupling @ feedforward
+            if modal_feedforward is not None:
+                tau_a += M[np.ix_(a, f)] @ modal_feedforward
+        else:
+            tau_a = M[np.ix_(a, self.r)] @ a_r + h[a]
+        tau[self.a_in_r] = tau_a
+        qdd = np.empty(M.shape[0])
+        qdd[m] = a_m
+        if af.size:
+            rhs = -h[af] - M[np.ix_(af, m)] @ a_m
+            rhs[:a.size] += tau_a
+            qdd[af] = np.linalg.solve(M[np.ix_(af, af)], rhs)
+        tau[self.m_in_r] = M[m, :] @ qdd + h[m]
+        return tau, qdd
+
+
+class ModalModel:
+    r"""
+    Integrate the modes' response to the reference: the feedforward of the collocated law.
+
+    With the joints on their reference :math:`(q_d, \dot q_d, \ddot q_d)`, the modal rows
+    give :math:`M_{ff}\ddot q_f = -h_f - M_{fr}\ddot q_d` at the state
+    :math:`(q_d, q_f; \dot q_d, \dot q_f)`, integrated here by semi-implicit Euler in steps
+    of at most ``max_step``.  It is started from the measured modal state and then runs on
+    the reference alone (no measurement, so no delay reaches it); its :math:`\ddot q_f`
+    enters the large arm's efforts as :math:`M_{af}\ddot q_f`.
+    """
+
+    def __init__(self, model, actuated_index: Sequence[int], max_step: float = 1e-3) -> None:
+        """Keep the modal state of ``model`` (coordinates not in ``actuated_index``)."""
+        self.model = model
+        self.r = np.asarray(actuated_index, dtype=int)
+        taken = set(self.r.tolist())
+        self.f = np.array([i for i in range(model.size) if i not in taken], dtype=int)
+        self.max_step = float(max_step)
+        self.position: Optional[np.ndarray] = None
+        self.velocity: Optional[np.ndarray] = None
+        self._data = model.create_data()
+
+    def reset(self) -> None:
+        """Start again from the next measured state."""
+        self.position = self.velocity = None
+
+    def _acceleration(self, q: np.ndarray, qd: np.ndarray, qdd_r: np.ndarray) -> np.ndarray:
+        out = self._data
+        self.model.evaluate(q, qd, out=out)
+        f, r = self.f, self.r
+        M, h = out.M, out.tau
+        return np.linalg.solve(M[np.ix_(f, f)], -h[f] - M[np.ix_(f, r)] @ qdd_r)
+
+    def update(self, measured_q: np.ndarray, measured_qd: np.ndarray,
+               desired: Tuple[np.ndarray, np.ndarray, np.ndarray], dt: float) -> np.ndarray:
+        """Advance by ``dt`` along ``desired`` (actuated order); return the modal qdd."""
+        q_d, qd_d, qdd_d = desired
+        if self.position is None:
+            self.position = np.array(measured_q[self.f], dtype=float)
+            self.velocity = np.array(measured_qd[self.f], dtype=float)
+        q = np.array(measured_q, dtype=float)
+        qd = np.array(measured_qd, dtype=float)
+        q[self.r], qd[self.r] = q_d, qd_d
+        steps = max(1, int(np.ceil(dt / self.max_step - 1e-9))) if dt > 0.0 else 0
+        step = dt / steps if steps else 0.0
+        for _ in range(steps):
+            q[self.f], qd[self.f] = self.position, self.velocity
+            self.velocity = self.velocity + step * self._acceleration(q, qd, qdd_d)
+            self.position = self.position + step * self.velocity
+        q[self.f], qd[self.f] = self.position, self.velocity
+        qdd_f = self._acceleration(q, qd, qdd_d)
+        if not np.all(np.isfinite(qdd_f)):
+            self.reset()
+            return np.zeros(self.f.size)
+        return qdd_f

@@ -1,0 +1,197 @@
+"""
+Check the collocated computed-torque law (serialdyn_ros.core.collocated) and the delay margin.
+
+Independent routes: the efforts of the law are checked by the forward dynamics of the model
+(``M^-1 (B tau - h)``); the linearised growth rates of :mod:`serialdyn_ros.core.delay_margin`
+against the modal energy of a nonlinear sampled loop (RK4 plant under a zero-order hold,
+commands delayed in a queue, the law being :class:`ComputedTorque.step`, the node's update);
+on a rigid system the law against the exact one.
+"""
+
+import math
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+
+import ros_helpers
+from serialdyn_ros.core.control import ComputedTorque, reference_acceleration
+from serialdyn_ros.core.delay_margin import delay_margin, growth_rate, linearise
+from serialdyn_ros.core.simulate import Plant, static_modes
+from serialdyn_ros.core.vibration import damping_indices, first_mode, modal_energy
+from serialdyn_ros.ros.reference import SineReference
+
+KP, KD = 400.0, 40.0
+POSE = np.array([0.3, -0.5, 0.0, 0.0, 0.4, 0.2])
+
+
+@pytest.fixture(scope='module')
+def macro_micro():
+    """Return the macro/micro model (RALF's two modes, SAM's two joints)."""
+    return ros_helpers.numeric('case52')
+
+
+@pytest.fixture(scope='module')
+def loops(macro_micro):
+    """Return the linearised loops of both laws holding POSE."""
+    return {law: linearise(macro_micro, POSE, [KP], [KD], law)
+            for law in ('exact', 'collocated')}
+
+
+def _law(model, name):
+    law = ComputedTorque(model, [KP], [KD])
+    law.set_control_law(name)
+    return law
+
+
+def test_collocated_equals_exact_on_a_rigid_system():
+    model = ros_helpers.numeric('case51')
+    exact, collocated = _law(model, 'exact'), _law(model, 'collocated')
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        q, qd = rng.uniform(-1, 1, model.size), rng.uniform(-1, 1, model.size)
+        M, h = model.mass_matrix(q), model.generalized_forces(q, qd)
+        a_r, qdd_d = rng.normal(size=model.size), rng.normal(size=model.size)
+        assert_allclose(collocated.solver.solve(M, h, a_r, qdd_d).tau,
+                        exact.solver.solve(M, h, a_r).tau, rtol=1e-10, atol=1e-9)
+
+
+def test_collocated_efforts_give_the_small_arm_its_acceleration(macro_micro):
+    """Forward dynamics of the efforts: the small arm gets a_m; the rest as returned."""
+    model = macro_micro
+    law = _law(model, 'collocated')
+    _, micro, micro_in_r = damping_indices(model)
+    B = model.input_matrix()
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        q = static_modes(model, rng.uniform(-1, 1, model.size))
+        qd = rng.uniform(-0.5, 0.5, model.size)
+        M, h = model.mass_matrix(q), model.generalized_forces(q, qd)
+        a_r = rng.normal(size=len(model.actuated))
+        result = law.solver.solve(M, h, a_r, rng.normal(size=a_r.size),
+                                  rng.normal(size=2))
+        qdd = np.linalg.solve(M, B @ result.tau - h)
+        assert_allclose(qdd, result.qdd, rtol=1e-9, atol=1e-9)
+        assert_allclose(qdd[micro], a_r[micro_in_r], rtol=1e-9, atol=1e-9)
+
+
+def test_bad_law_is_refused(macro_micro):
+    with pytest.raises(ValueError, match='control_law must be one of exact, collocated'):
+        _law(macro_micro, 'fast')
+
+
+def test_linearised_margins(loops):
+    """
+    The exact law grows with any delay at 1 kHz; the collocated one is stable to >= 10 ms.
+
+    Figures of the module docstrings (macro_micro holding POSE, kp 400, kd 40).
+    """
+    exact = loops['exact']
+    rates = [growth_rate(exact, 1e-3, m)[0] for m in (0, 2, 5)]
+    assert rates[0] > 0.0 and rates[1] > 3.0 * rates[0] and rates[2] > rates[1]
+    assert delay_margin(exact, 1e-3) == -1.0
+    for period in (1e-3, 2e-3):
+        margin = delay_margin(loops['collocated'], period)
+        assert 0.010 <= margin < 0.05
+        assert growth_rate(loops['collocated'], period, int(round(margin / period)) + 1)[0] > 0
+
+
+def _hold_loop(model, law, period, delay, duration, modal_velocity):
+    """Hold POSE with ``law.step`` every ``period``, efforts acting ``delay`` later."""
+    _, free, _ = damping_indices(model)
+    q0 = static_modes(model, POSE)
+    qd0 = np.zeros(model.size)
+    qd0[free] = modal_velocity
+    plant = Plant(model, q0, qd0, max_step=5e-4)
+    K = model.stiffness_matrix()
+    r = law.actuated_index
+    hold = (q0[r], np.zeros(r.size), np.zeros(r.size))
+    tau0 = law.solver.solve(model.mass_matrix(q0), model.generalized_forces(q0, qd0),
+                            reference_acceleration(q0[r], qd0[r], *hold, KP, KD)).tau
+    plant.set_efforts(tau0)
+    pending, energies = [], []
+    for k in range(int(round(duration / period))):
+        t = k * period
+        while pending and pending[0][0] <= t + 1e-12:
+            at, tau = pending.pop(0)
+            plant.advance(at - plant.time)
+            plant.set_efforts(tau)
+        plant.advance(t - plant.time)
+        q, qd = plant.q.copy(), plant.qd.copy()
+        energies.append(modal_energy(model.mass_matrix(q), K, free, q, qd, q0))
+        if not energies[-1] < 1e3 * energies[0]:
+            break
+        step = law.step(q, qd, t, lambda _t: hold)
+        assert step.command is not None, step.reason
+        pending.append((t + delay, step.command))
+    return np.array(energies), plant
+
+
+def _first_mode_velocity(model, scale):
+    _, free, _ = damping_indices(model)
+    q0 = static_modes(model, POSE)
+    _, shapes = first_mode(model.mass_matrix(q0), model.stiffness_matrix(), free)
+    return scale * shapes[:, 0] / np.max(np.abs(shapes[:, 0]))
+
+
+def test_the_fix_a_delayed_loop_diverges_with_exact_and_settles_with_collocated(macro_micro,
+                                                                                loops):
+    """
+    The cause of the free-running divergence, and its fix, in a nonlinear sampled loop.
+
+    500 Hz, every command acting 8 ms after its state, the first macro mode ringing: under
+    the exact law the modal energy grows at about twice the linearised rate (energy is
+    quadratic); under the collocated law it decays, and the joints stay near the pose.
+    """
+    v0 = _first_mode_velocity(macro_micro, 0.05)
+    period, delay, duration = 2e-3, 8e-3, 4.0
+    rate = growth_rate(loops['exact'], period, int(round(delay / period)))[0]
+    exact, _ = _hold_loop(macro_micro, _law(macro_micro, 'exact'), period, delay, duration, v0)
+    assert rate > 1.0
+    # the energy grows by at least half the linear prediction over the run (the run stops
+    # at 1000x, which it reaches before the end)
+    span = period * (exact.size - 1)
+    assert exact[-1] > exact[0] * math.exp(rate * span)
+    energies, plant = _hold_loop(macro_micro, _law(macro_micro, 'collocated'), period, delay,
+                                 duration, v0)
+    assert energies.size == int(round(duration / period))
+    assert energies[-1] < 0.2 * energies[0]
+    r = _law(macro_micro, 'collocated').actuated_index
+    assert np.max(np.abs(plant.q[r] - POSE[r])) < 0.05
+
+
+def _track(model, name, use_model, period, duration):
+    law = _law(model, name)
+    if not use_model:
+        law._modal_model = None
+    reference = SineReference(POSE[law.actuated_index], [0.3])
+
+    def desired(t):
+        p, v, a = reference.sample([t])
+        return p[0], v[0], a[0]
+
+    law.prediction_time = 0.5 * period
+    plant = Plant(model, static_modes(model, POSE), np.zeros(model.size), max_step=5e-4)
+    errors = []
+    for k in range(int(round(duration / period))):
+        t = k * period
+        step = law.step(plant.q.copy(), plant.qd.copy(), t, desired)
+        plant.set_efforts(step.command)
+        plant.advance(period)
+        errors.append(plant.q[law.actuated_index] - desired(t + period)[0])
+    errors = np.array(errors[len(errors) // 2:])
+    return np.sqrt(np.mean(errors ** 2, axis=0))
+
+
+def test_modal_feedforward_restores_tracking(macro_micro):
+    """
+    The collocated law's feedforward (the modes' response to the reference) tracks.
+
+    Lockstep at 500 Hz: without the modal model the large arm lags its reference by tens of
+    mrad; with it the RMS error is a few mrad, within 5x of the exact law's.
+    """
+    exact = _track(macro_micro, 'exact', True, 2e-3, 6.0)
+    without = _track(macro_micro, 'collocated', False, 2e-3, 6.0)
+    with_model = _track(macro_micro, 'collocated', True, 2e-3, 6.0)
+    assert np.max(with_model) < 0.5 * np.max(without)
+    assert np.max(with_model) < 5.0 * np.max(exact) + 2e-3
