@@ -59,7 +59,8 @@ def run_case(label: str, options: List[str], args, folder: Path) -> Dict[str, ob
     """Run the demo once; return the paths of its summary and tracking record."""
     summary, record = folder / f'{label}.summary.json', folder / f'{label}.record.json'
     command = [str(demo_executable()), '--config', 'macro_micro',
-               *([] if args.lockstep else ['--realtime']), '--rate', f'{args.rate:g}', '--duration', f'{args.duration:g}',
+               *([] if args.lockstep else ['--realtime']), '--rate', f'{args.rate:g}',
+               '--duration', f'{args.duration:g}', '--law', args.law,
                '--impulse', args.impulse, '--json', str(summary),
                '--record-tracking', str(record), *options]
     if args.domain_id is not None:
@@ -162,6 +163,9 @@ def main(argv=None) -> int:
     parser.add_argument('--lockstep', action='store_true',
                         help='run the demo in lockstep (the law on exact sample instants) '
                              'instead of free-running')
+    parser.add_argument('--law', default='auto', choices=('auto', 'exact', 'collocated'),
+                        help="the demo's --law (default auto: collocated free-running, exact "
+                             'in lockstep)')
     parser.add_argument('--figure', default=None,
                         help='PNG of the modal coordinates (default docs/vibration_damping.png; '
                              'none in --quick mode)')
@@ -201,7 +205,8 @@ def main(argv=None) -> int:
     mode = 'lockstep' if args.lockstep else 'free-running'
     body = (f'{text}\n\nFirst macro mode (joints held) {damped.get("omega", 0):.3g} rad/s; '
             f'impulse {args.impulse} (T s, N in the tip frame, 10 ms); {mode} at '
-            f'{args.rate:g} Hz, {args.duration:g} s per run.\n\n' + '\n'.join(checks))
+            f'{args.rate:g} Hz, {args.duration:g} s per run, control_law {args.law}.\n\n'
+            + '\n'.join(checks))
     print(body, flush=True)
     figure = args.figure or (None if args.quick else str(common.ROOT / 'docs'
                                                           / 'vibration_damping.png'))
@@ -213,7 +218,7 @@ def main(argv=None) -> int:
     common.publish(args, NAME, TITLE, body,
                    f'python -m bench.bench_vibration --rate {args.rate:g} --impulse '
                    f'{args.impulse} --duration {args.duration:g}'
-                   + (' --lockstep' if args.lockstep else ''))
+                   + (' --lockstep' if args.lockstep else '') + f' --law {args.law}')
     return 0 if all(r['code'] == 0 for r in results) else 1
 
 
