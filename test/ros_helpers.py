@@ -65,6 +65,19 @@ def numeric(name: str) -> NumericModel:
     return compile_model(derive(system(name)), backend=backends[0])
 
 
+def advance_delayed(plant, pending: list, t: float) -> None:
+    """
+    Advance ``plant`` to ``t``, applying on the way the delayed efforts in ``pending``.
+
+    ``pending`` holds ``(time, efforts)`` in time order; the ones due by ``t`` are removed.
+    """
+    while pending and pending[0][0] <= t + 1e-12:
+        at, tau = pending.pop(0)
+        plant.advance(at - plant.time)
+        plant.set_efforts(tau)
+    plant.advance(t - plant.time)
+
+
 # -- installed executables ------------------------------------------------------------------
 
 def executable(prefix: Path, name: str) -> Path:

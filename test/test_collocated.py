@@ -112,11 +112,7 @@ def _hold_loop(model, law, period, delay, duration, modal_velocity):
     pending, energies = [], []
     for k in range(int(round(duration / period))):
         t = k * period
-        while pending and pending[0][0] <= t + 1e-12:
-            at, tau = pending.pop(0)
-            plant.advance(at - plant.time)
-            plant.set_efforts(tau)
-        plant.advance(t - plant.time)
+        ros_helpers.advance_delayed(plant, pending, t)
         q, qd = plant.q.copy(), plant.qd.copy()
         energies.append(modal_energy(model.mass_matrix(q), K, free, q, qd, q0))
         if not energies[-1] < 1e3 * energies[0]:

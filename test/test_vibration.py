@@ -60,11 +60,7 @@ def sampled_loop(model, damper, period, delay, duration, modal_velocity, predict
     energies = []
     for k in range(int(round(duration / period))):
         t = k * period
-        while pending and pending[0][0] <= t + 1e-12:
-            at, tau = pending.pop(0)
-            plant.advance(at - plant.time)
-            plant.set_efforts(tau)
-        plant.advance(t - plant.time)
+        ros_helpers.advance_delayed(plant, pending, t)
         q, qd = plant.q.copy(), plant.qd.copy()
         M = model.mass_matrix(q)
         if k % every == 0:
