@@ -36,7 +36,6 @@ import pytest
 import ros_helpers
 from serialdyn_ros.core.control import sample_trajectory
 from serialdyn_ros.core.description import system_from_document
-from serialdyn_ros.core.pipeline import build_model
 from serialdyn_ros.ros.reference import ReferenceTracker, SineReference, TrajectoryError
 
 
@@ -95,12 +94,10 @@ def test_tracker_rejects_unordered_times():
 
 
 @pytest.fixture(scope='module')
-def cache_home(tmp_path_factory):
+def cache_home(tmp_path_factory, model_cache):
     """Return a private XDG cache home with both configurations' models compiled."""
     home = tmp_path_factory.mktemp('demo-cache')
-    for name in ('mobile_manipulator', 'macro_micro'):
-        build_model(system_from_document(ros_helpers.document(name)),
-                    cache_dir=str(home / 'serialdyn_ros'))
+    model_cache(home / 'serialdyn_ros', 'mobile_manipulator', 'macro_micro')
     return home
 
 

@@ -149,12 +149,16 @@ def test_forward_dynamics_inverts_generalized_forces(case):
         assert_allclose(sum(terms), B @ tau, rtol=0, atol=atol)
 
 
-def simulate(numeric, q, qd, tau, duration, fraction=0.02, longest=1e-3, damping=None):
+def simulate(numeric, q, qd, tau, duration, fraction=0.02, longest=1e-3, damping=None,
+             with_undamped=False):
     r"""
     Integrate the motion under constant ``tau`` with RK4; return the energy record.
 
     The state carries the work :math:`W = \int \dot q^T (B \tau - D \dot q)\,dt` as an
-    extra component (``D`` given, default zero).  Each step is :math:`h = \min(f / (\omega + \max|\dot q|), h_{max})`,
+    extra component (``D`` given, default zero).  With ``with_undamped`` a second one
+    carries :math:`\int \dot q^T B \tau\,dt` (the books without ``D``) along the same
+    motion, and its balance is returned fourth (what a second run with ``D`` omitted gives:
+    the extra components never feed back into the motion or the step).  Each step is :math:`h = \min(f / (\omega + \max|\dot q|), h_{max})`,
     :math:`\omega` the highest modal frequency at the start.  Returns
     ``(steps, E(t) - E(0) - W(t), T(t))`` sampled after every step.
     """
@@ -168,12 +172,13 @@ def simulate(numeric, q, qd, tau, duration, fraction=0.02, longest=1e-3, damping
 
     def rate(x):
         v = x[n:2 * n]
+        work = v @ force
         return np.concatenate([v, numeric.forward_dynamics(x[:n], v, tau),
-                               [v @ force - v @ D @ v]])
+                               [work - v @ D @ v, work]])
 
-    x = np.concatenate([q, qd, [0.0]])
+    x = np.concatenate([q, qd, [0.0, 0.0]])
     start = sum(numeric.energies(q, qd))
-    balance, kinetic = [], []
+    balance, kinetic, undamped = [], [], []
     t, steps = 0.0, 0
     while t < duration:
         h = min(fraction / (omega + np.abs(x[n:2 * n]).max()), longest, duration - t)
@@ -186,7 +191,10 @@ def simulate(numeric, q, qd, tau, duration, fraction=0.02, longest=1e-3, damping
         steps += 1
         energies = numeric.energies(x[:n], x[n:2 * n])
         balance.append(sum(energies) - start - x[2 * n])
+        undamped.append(sum(energies) - start - x[2 * n + 1])
         kinetic.append(energies[0])
+    if with_undamped:
+        return steps, np.array(balance), np.array(kinetic), np.array(undamped)
     return steps, np.array(balance), np.array(kinetic)
 
 

@@ -19,8 +19,7 @@ import yaml
 
 import ros_helpers
 from ros_helpers import Process
-from serialdyn_ros.core.description import DescriptionError, system_from_document
-from serialdyn_ros.core.pipeline import build_model
+from serialdyn_ros.core.description import DescriptionError
 from serialdyn_ros.ros.common import load_description
 
 pytestmark = pytest.mark.integration
@@ -73,11 +72,10 @@ INLINE_CASES = {
 
 
 @pytest.fixture(scope='module')
-def work(tmp_path_factory) -> Path:
+def work(tmp_path_factory, model_cache) -> Path:
     """Return a private directory with a model cache warmed for the mobile manipulator."""
     root = tmp_path_factory.mktemp('bad_descriptions')
-    build_model(system_from_document(ros_helpers.document('mobile_manipulator')),
-                cache_dir=str(root / 'cache'))
+    model_cache(root / 'cache', 'mobile_manipulator')
     return root
 
 

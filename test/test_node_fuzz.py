@@ -258,9 +258,10 @@ def work(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope='module')
-def model(work):
+def model(work, model_cache):
     """Return the core's numeric model (compiled once, the node loads it from the cache)."""
     system = system_from_document(ros_helpers.document('mobile_manipulator'))
+    model_cache(work / 'cache', 'mobile_manipulator')
     return build_model(system, cache_dir=str(work / 'cache')).model
 
 

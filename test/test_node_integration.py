@@ -34,7 +34,7 @@ from serialdyn_ros.core.control import ComputedTorque, sample_trajectory
 from serialdyn_ros.core.description import system_from_document
 from serialdyn_ros.core.backends import available_backends
 from serialdyn_ros.core.evaluate import compile_model
-from serialdyn_ros.core.pipeline import build_model, derive
+from serialdyn_ros.core.pipeline import derive
 from serialdyn_ros.ros.common import load_description
 
 pytestmark = pytest.mark.integration
@@ -53,12 +53,10 @@ def _backend():
 
 
 @pytest.fixture(scope='module')
-def work(tmp_path_factory):
+def work(tmp_path_factory, model_cache):
     """Return a private directory with a model cache warmed for the two configs."""
     root = tmp_path_factory.mktemp('dynamics_node')
-    cache = root / 'cache' / 'serialdyn_ros'
-    for name in ('mobile_manipulator', 'macro_micro'):
-        build_model(system_from_document(ros_helpers.document(name)), cache_dir=str(cache))
+    model_cache(root / 'cache' / 'serialdyn_ros', 'mobile_manipulator', 'macro_micro')
     return root
 
 

@@ -31,8 +31,6 @@ import yaml
 
 import ros_helpers
 from ros_helpers import Process, RosClient, wait_until
-from serialdyn_ros.core.description import system_from_document
-from serialdyn_ros.core.pipeline import build_model
 from systems import random_rigid_text
 
 pytestmark = pytest.mark.integration
@@ -48,12 +46,10 @@ NOISE = re.compile(r'\[(ERROR|FATAL)\]|Traceback')
 
 
 @pytest.fixture(scope='module')
-def work(tmp_path_factory):
+def work(tmp_path_factory, model_cache):
     """Return a private directory with a model cache warmed for the mobile manipulator."""
     root = tmp_path_factory.mktemp('lifecycle')
-    cache = root / 'cache' / 'serialdyn_ros'
-    build_model(system_from_document(ros_helpers.document('mobile_manipulator')),
-                cache_dir=str(cache))
+    model_cache(root / 'cache' / 'serialdyn_ros', 'mobile_manipulator')
     return root
 
 

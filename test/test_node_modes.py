@@ -31,12 +31,12 @@ Q = [0.2, 0.6, 0.0, 0.0, -0.4, 0.9]
 
 
 @pytest.fixture(scope='module')
-def node(installed_prefix, tmp_path_factory):
+def node(installed_prefix, tmp_path_factory, model_cache):
     """Start dynamics_node on macro_micro (model cache warmed here)."""
     root = tmp_path_factory.mktemp('modes_node')
     cache = root / 'cache' / 'serialdyn_ros'
     system = system_from_document(ros_helpers.document('macro_micro'))
-    build_model(system, cache_dir=str(cache))
+    model_cache(cache, 'macro_micro')
     params = root / 'params.yaml'
     params.write_text(yaml.safe_dump({'/**': {'ros__parameters': {
         'system_file': str(ros_helpers.CONFIG / 'macro_micro.yaml'),

@@ -34,7 +34,7 @@ from ros_helpers import Process, RosClient
 from serialdyn_ros.core.backends import available_backends
 from serialdyn_ros.core.description import system_from_document
 from serialdyn_ros.core.evaluate import compile_model
-from serialdyn_ros.core.pipeline import build_model, derive
+from serialdyn_ros.core.pipeline import derive
 
 pytestmark = pytest.mark.integration
 
@@ -58,12 +58,11 @@ DROPPED = {'m6', 'I6x', 'I6y', 'I6z', 'L6c', 'L5'}
 
 
 @pytest.fixture(scope='module')
-def work(tmp_path_factory):
+def work(tmp_path_factory, model_cache):
     """Return a private directory with a warm model cache and a copy of the system."""
     root = tmp_path_factory.mktemp('node_parameters')
     shutil.copy(ros_helpers.CONFIG / 'mobile_manipulator.yaml', root / 'system.yaml')
-    build_model(system_from_document(ros_helpers.document('mobile_manipulator')),
-                cache_dir=str(root / 'cache' / 'serialdyn_ros'))
+    model_cache(root / 'cache' / 'serialdyn_ros', 'mobile_manipulator')
     return root
 
 

@@ -64,10 +64,15 @@ def test_energy_is_conserved_without_efforts(model):
 
 
 def test_matches_a_finer_step_with_fourth_order_convergence(model):
-    """Halving the step shrinks the error (against a 16x finer run) by about 2^4."""
+    """
+    Halving the step shrinks the error (against an 8x finer run) by about 2^4.
+
+    The reference's own error is about 8^-4 = 1/4096 of the 1 ms run's, 1/256 of the
+    0.5 ms run's: it moves the ratio by under 1 % (a 16x finer run cost twice the time).
+    """
     q0, qd0 = _state(model, 23)
     tau = np.random.default_rng(2).uniform(-1.0, 1.0, len(model.actuated))
-    reference, _ = simulate(model, q0, qd0, 0.5, 1e-3 / 16, tau)
+    reference, _ = simulate(model, q0, qd0, 0.5, 1e-3 / 8, tau)
     errors = []
     for step in (1e-3, 5e-4):
         q, _ = simulate(model, q0, qd0, 0.5, step, tau)
