@@ -109,6 +109,10 @@ class CollocatedSolver:
         self.m = r[self.m_in_r]
         self.af = np.concatenate([self.a, self.f])
         self._check = check_condition
+        f, a = self.f, self.a
+        self._ff, self._fr, self._af = np.ix_(f, f), np.ix_(f, r), np.ix_(a, f)
+        self._ar, self._afaf = np.ix_(a, r), np.ix_(self.af, self.af)
+        self._afm = np.ix_(self.af, self.m)
 
     def solve(self, M: np.ndarray, h: np.ndarray, a_r: np.ndarray,
               feedforward: Optional[np.ndarray] = None,
@@ -123,21 +127,22 @@ class CollocatedSolver:
         a_m = a_r[self.m_in_r]
         tau = np.empty(self.r.size)
         if f.size:
-            coupling = M[np.ix_(a, f)] @ np.linalg.solve(M[np.ix_(f, f)], M[np.ix_(f, self.r)])
-            tau_a = M[np.ix_(a, self.r)] @ a_r - coupling @ a_r + h[a]
+            M_af = M[self._af]
+            coupling = M_af @ np.linalg.solve(M[self._ff], M[self._fr])
+            tau_a = M[self._ar] @ a_r - coupling @ a_r + h[a]
             if feedforward is not None:
                 tau_a += coupling @ feedforward
             if modal_feedforward is not None:
-                tau_a += M[np.ix_(a, f)] @ modal_feedforward
+                tau_a += M_af @ modal_feedforward
         else:
-            tau_a = M[np.ix_(a, self.r)] @ a_r + h[a]
+            tau_a = M[self._ar] @ a_r + h[a]
         tau[self.a_in_r] = tau_a
         qdd = np.empty(M.shape[0])
         qdd[m] = a_m
         if af.size:
-            rhs = -h[af] - M[np.ix_(af, m)] @ a_m
+            rhs = -h[af] - M[self._afm] @ a_m
             rhs[:a.size] += tau_a
-            qdd[af] = np.linalg.solve(M[np.ix_(af, af)], rhs)
+            qdd[af] = np.linalg.solve(M[self._afaf], rhs)
         tau[self.m_in_r] = M[m, :] @ qdd + h[m]
         return tau, qdd
 
@@ -154,7 +159,7 @@ class ModalModel:
     enters the large arm's efforts as :math:`M_{af}\ddot q_f`.
     """
 
-    def __init__(self, model, actuated_index: Sequence[int], max_step: float = 1e-3) -> None:
+    def __init__(self, model, actuated_index: Sequence[int], max_step: float = 5e-3) -> None:
         """Keep the modal state of ``model`` (coordinates not in ``actuated_index``)."""
         self.model = model
         self.r = np.asarray(actuated_index, dtype=int)
@@ -163,7 +168,9 @@ class ModalModel:
         self.max_step = float(max_step)
         self.position: Optional[np.ndarray] = None
         self.velocity: Optional[np.ndarray] = None
+        self._last: Optional[np.ndarray] = None
         self._data = model.create_data()
+        self._ff, self._fr = np.ix_(self.f, self.f), np.ix_(self.f, self.r)
 
     def reset(self) -> None:
         """Start again from the next measured state."""
@@ -174,27 +181,36 @@ class ModalModel:
         self.model.evaluate(q, qd, out=out)
         f, r = self.f, self.r
         M, h = out.M, out.tau
-        return np.linalg.solve(M[np.ix_(f, f)], -h[f] - M[np.ix_(f, r)] @ qdd_r)
+        return np.linalg.solve(M[self._ff], -h[f] - M[self._fr] @ qdd_r)
 
     def update(self, measured_q: np.ndarray, measured_qd: np.ndarray,
                desired: Tuple[np.ndarray, np.ndarray, np.ndarray], dt: float) -> np.ndarray:
-        """Advance by ``dt`` along ``desired`` (actuated order); return the modal qdd."""
+        """
+        Advance by ``dt`` along ``desired`` (actuated order); return the modal qdd.
+
+        One evaluation of the model per call when ``dt <= max_step`` (the first substep
+        uses the acceleration of the previous call).
+        """
         q_d, qd_d, qdd_d = desired
-        if self.position is None:
-            self.position = np.array(measured_q[self.f], dtype=float)
-            self.velocity = np.array(measured_qd[self.f], dtype=float)
         q = np.array(measured_q, dtype=float)
         qd = np.array(measured_qd, dtype=float)
         q[self.r], qd[self.r] = q_d, qd_d
+        if self.position is None:
+            self.position = np.array(measured_q[self.f], dtype=float)
+            self.velocity = np.array(measured_qd[self.f], dtype=float)
+            self._last = None
         steps = max(1, int(np.ceil(dt / self.max_step - 1e-9))) if dt > 0.0 else 0
         step = dt / steps if steps else 0.0
-        for _ in range(steps):
+        for k in range(steps):
             q[self.f], qd[self.f] = self.position, self.velocity
-            self.velocity = self.velocity + step * self._acceleration(q, qd, qdd_d)
+            acceleration = self._last if k == 0 and self._last is not None else \
+                self._acceleration(q, qd, qdd_d)
+            self.velocity = self.velocity + step * acceleration
             self.position = self.position + step * self.velocity
         q[self.f], qd[self.f] = self.position, self.velocity
         qdd_f = self._acceleration(q, qd, qdd_d)
         if not np.all(np.isfinite(qdd_f)):
             self.reset()
             return np.zeros(self.f.size)
+        self._last = qdd_f
         return qdd_f
