@@ -22,17 +22,23 @@ negative damping of the zero dynamics, growing linearly with :math:`d`
 5 ms; no modal damping gain stabilises it beyond about 4 ms.
 
 The collocated law keeps only the *inertial* part of the modal response in the large arm's
-efforts:
+feedback, and takes the modes' response to the reference from a model instead of the
+measurement:
 
 .. math::
 
-    \tau_a = S_{aa}\, a_a + S_{am}\, a_m + h_a, \qquad
+    \tau_a = S_{ar}\,(a_r - \ddot q_d) + M_{ar}\,\ddot q_d + M_{af}\,\ddot q_f^{model}
+              + h_a, \qquad
     S_{a\,\cdot} = M_{a\,\cdot} - M_{af} M_{ff}^{-1} M_{f\,\cdot} ,
 
-the inertia the joints present when the modes are free to move (the Schur complement);
-:math:`h_a` holds no elastic force (the stiffness acts on the modal rows only), so the
-measured modal state reaches :math:`\tau_a` only through the small Coriolis and gravity
-terms.  The small arm then gets the exact inverse dynamics *given* :math:`\tau_a`: with
+with :math:`S` the inertia the joints present when the modes are free to move (the Schur
+complement) on the feedback part :math:`a_r - \ddot q_d`, the quasi-static inertia on the
+reference's acceleration :math:`\ddot q_d`, and :math:`\ddot q_f^{model}` the modal
+acceleration of :class:`ModalModel`, an internal model of the modes driven by the reference
+alone.  :math:`h_a` holds no elastic force (the stiffness acts on the modal rows only), so
+the measured modal state reaches :math:`\tau_a` only through the small Coriolis and gravity
+terms; without the two feedforward terms (holding a pose they vanish) the law is
+:math:`\tau_a = S_{ar} a_r + h_a`, which the stability figures below are about.  The small arm then gets the exact inverse dynamics *given* :math:`\tau_a`: with
 :math:`\ddot q_m = a_m`, the rows :math:`a, f` give :math:`(\ddot q_a, \ddot q_f)` and the
 rows :math:`m` give :math:`\tau_m`:
 
@@ -66,6 +72,7 @@ Symbol              Shape       Meaning
 ``f``               n_f         the modal coordinates (unactuated)
 ``m``               n_m         the small arm's actuated joints
 ``a_r``             n           reference accelerations of the actuated joints
+``qdd_d``           n           the reference's own acceleration (part of ``a_r``)
 ``S``               n_a x n     large-arm rows of the Schur complement of ``M_ff``
 ``tau``             n           efforts, order of the actuated joints
 ==================  ==========  ========================================================
@@ -85,12 +92,12 @@ class CollocatedSolver:
     """Solve the collocated law for ``tau`` and all accelerations, given ``a_r``."""
 
     def __init__(self, size: int, actuated_index: Sequence[int], input_matrix: np.ndarray,
-                 large_actuated: Sequence[bool], check_condition) -> None:
+                 large_actuated: Sequence[bool]) -> None:
         """
         Split the actuated joints into the large arm's (``large_actuated``) and the rest.
 
-        ``input_matrix`` must select the actuated coordinates (B_r = 1, B_f = 0);
-        ``check_condition(value, what)`` raises on an ill-conditioned matrix.
+        ``input_matrix`` must select the actuated coordinates (B_r = 1, B_f = 0); the
+        caller checks the condition of ``M`` before :meth:`solve`.
         """
         r = np.asarray(actuated_index, dtype=int).reshape(-1)
         B = np.asarray(input_matrix, dtype=float)
@@ -108,7 +115,6 @@ class CollocatedSolver:
         self.a = r[self.a_in_r]
         self.m = r[self.m_in_r]
         self.af = np.concatenate([self.a, self.f])
-        self._check = check_condition
         f, a = self.f, self.a
         self._ff, self._fr, self._af = np.ix_(f, f), np.ix_(f, r), np.ix_(a, f)
         self._ar, self._afaf = np.ix_(a, r), np.ix_(self.af, self.af)

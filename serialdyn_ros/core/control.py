@@ -143,7 +143,7 @@ class InverseDynamicsSolver:
     def use_collocated(self, large_actuated: Optional[Sequence[bool]]) -> None:
         """Use the collocated law with these large-arm joints (None: the exact law)."""
         self.collocated = None if large_actuated is None else CollocatedSolver(
-            self.size, self.r, self.B, large_actuated, self._check_condition)
+            self.size, self.r, self.B, large_actuated)
 
     def _check_condition(self, value: float, what: str) -> None:
         if not np.isfinite(value) or value > self.max_condition:
