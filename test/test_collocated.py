@@ -191,3 +191,17 @@ def test_modal_feedforward_restores_tracking(macro_micro):
     with_model = _track(macro_micro, 'collocated', True, 2e-3, 6.0)
     assert np.max(with_model) < 0.5 * np.max(without)
     assert np.max(with_model) < 5.0 * np.max(exact) + 2e-3
+
+
+def test_setting_the_same_law_keeps_the_modal_model(macro_micro):
+    """The node re-applies every setting on a parameter change: the model's state stays."""
+    law = _law(macro_micro, 'collocated')
+    model = law._modal_model
+    law.set_control_law('collocated')
+    assert law._modal_model is model
+    law.set_control_law('exact')
+    assert law._modal_model is None and law.solver.collocated is None
+    law.set_control_law('collocated')
+    assert law._modal_model is not None and law.solver.collocated is not None
+    law.use_model(macro_micro.with_values({}))
+    assert law.control_law == 'collocated' and law.solver.collocated is not None

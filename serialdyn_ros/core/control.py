@@ -294,6 +294,8 @@ class ComputedTorque:
         if name not in CONTROL_LAWS:
             raise ValueError(f'control_law must be one of {", ".join(CONTROL_LAWS)}, '
                              f'got {name!r}')
+        if name == self.control_law and (name == 'exact') == (self.solver.collocated is None):
+            return      # unchanged: keep the modal model's state (a kp change lands here)
         large = None
         self._modal_model = None
         if name == 'collocated':
