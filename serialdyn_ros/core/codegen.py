@@ -232,6 +232,53 @@ class GeneratedSource:
         return hashlib.sha256(self.text.encode()).hexdigest()
 
 
+
+def quadratic_energies(n: int) -> str:
+    """
+    Return the end of ``sd_energy``: T and V_e from the filled ``M`` and ``K`` (n x n).
+
+    ``o[0] = qd^T M qd / 2`` (upper triangle of ``M``) and ``o[2] = q^T K q / 2``; every
+    backend's ``sd_energy`` fills ``M``, ``K`` and ``o[1]`` first.
+    """
+    return f"""    double t = 0.0, v = 0.0;
+    for (int r = 0; r < {n}; ++r) {{
+        t += M[r * {n + 1}]*qd[r]*qd[r];
+        v += K[r * {n + 1}]*q[r]*q[r];
+        for (int c = r + 1; c < {n}; ++c) {{
+            t += 2.0*M[r * {n} + c]*qd[r]*qd[c];
+            v += (K[r * {n} + c] + K[c * {n} + r])*q[r]*q[c];
+        }}
+    }}
+    o[0] = 0.5*t;
+    o[2] = 0.5*v;
+}}
+"""
+
+
+def layout_functions(size: int, inputs: int, parameters: int, values: int,
+                     block_entries: int) -> str:
+    """Return ``sd_layout``, ``sd_vector_width`` and ``sd_vector_math`` (every backend's)."""
+    return f"""void sd_layout(long *o)
+{{
+    o[0] = {size}; o[1] = {inputs}; o[2] = {parameters}; o[3] = {values}; o[4] = {block_entries};
+    o[5] = {int(CODEGEN_VERSION)};
+}}
+
+int sd_vector_width(void)
+{{
+    return SD_W;
+}}
+
+int sd_vector_math(void)
+{{
+#if defined(SD_LIBMVEC) && defined(__GLIBC__)
+    return 1;
+#else
+    return 0;
+#endif
+}}
+"""
+
 def generate(model, parameter_symbols: Sequence[se.Basic],
              constant_symbols: Sequence[se.Basic]) -> GeneratedSource:
     """
@@ -405,40 +452,9 @@ def generate(model, parameter_symbols: Sequence[se.Basic],
     out.append('void sd_energy(const double *q, const double *qd, const double *p, double *o)'
                f'\n{{\n    double M[{n * n}], K[{n * n}];')
     out += _straight_line(energy, names)
-    out.append(f"""    double t = 0.0, v = 0.0;
-    for (int r = 0; r < {n}; ++r) {{
-        t += M[r * {n + 1}]*qd[r]*qd[r];
-        v += K[r * {n + 1}]*q[r]*q[r];
-        for (int c = r + 1; c < {n}; ++c) {{
-            t += 2.0*M[r * {n} + c]*qd[r]*qd[c];
-            v += (K[r * {n} + c] + K[c * {n} + r])*q[r]*q[c];
-        }}
-    }}
-    o[0] = 0.5*t;
-    o[2] = 0.5*v;
-}}
-""")
+    out.append(quadratic_energies(n))
     layout = Layout(size=n, inputs=nj, parameters=len(params), values=nv, blocks=blocks)
     total = sum(r * c for _, r, c in blocks)
-    out.append(f"""void sd_layout(long *o)
-{{
-    o[0] = {n}; o[1] = {nj}; o[2] = {len(params)}; o[3] = {nv}; o[4] = {total};
-    o[5] = {int(CODEGEN_VERSION)};
-}}
-
-int sd_vector_width(void)
-{{
-    return SD_W;
-}}
-
-int sd_vector_math(void)
-{{
-#if defined(SD_LIBMVEC) && defined(__GLIBC__)
-    return 1;
-#else
-    return 0;
-#endif
-}}
-""")
+    out.append(layout_functions(n, nj, len(params), nv, total))
     out.append('#endif /* part 1 */')
     return GeneratedSource('\n'.join(out), layout)

@@ -137,41 +137,10 @@ def generate_composed(model: SystemModel, large: ArmModel, small: ArmModel,
     out.append('void sd_energy(const double *q, const double *qd, const double *p, double *o)'
                f'\n{{\n    double M[{n * n}], K[{n * n}];')
     out += program.emit(energy, qd='NULL')
-    out.append(f"""    double t = 0.0, v = 0.0;
-    for (int r = 0; r < {n}; ++r) {{
-        t += M[r * {n + 1}]*qd[r]*qd[r];
-        v += K[r * {n + 1}]*q[r]*q[r];
-        for (int c = r + 1; c < {n}; ++c) {{
-            t += 2.0*M[r * {n} + c]*qd[r]*qd[c];
-            v += (K[r * {n} + c] + K[c * {n} + r])*q[r]*q[c];
-        }}
-    }}
-    o[0] = 0.5*t;
-    o[2] = 0.5*v;
-}}
-""")
+    out.append(codegen.quadratic_energies(n))
     block_shapes = tuple((name, b.rows, b.cols) for name, b in model.blocks.items())
     total = sum(r * c_ for _, r, c_ in block_shapes)
-    out.append(f"""void sd_layout(long *o)
-{{
-    o[0] = {n}; o[1] = {nj}; o[2] = {len(params)}; o[3] = {nv}; o[4] = {total};
-    o[5] = {int(codegen.CODEGEN_VERSION)};
-}}
-
-int sd_vector_width(void)
-{{
-    return SD_W;
-}}
-
-int sd_vector_math(void)
-{{
-#if defined(SD_LIBMVEC) && defined(__GLIBC__)
-    return 1;
-#else
-    return 0;
-#endif
-}}
-""")
+    out.append(codegen.layout_functions(n, nj, len(params), nv, total))
     parts = _spread(program.functions(), [out, [], part3])
     out.append('#endif /* part 1 */')
     out += ['#if SD_PART2'] + parts[1] + ['#endif /* part 2 */']

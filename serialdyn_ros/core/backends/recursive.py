@@ -295,26 +295,7 @@ void sd_energy(const double *q, const double *qd, const double *p, double *o)
 }}
 """)
     total = sum(r * k for _, r, k in info.blocks)
-    out.append(f"""void sd_layout(long *o)
-{{
-    o[0] = {n}; o[1] = {n}; o[2] = {nv + 3}; o[3] = {nv}; o[4] = {total};
-    o[5] = {int(codegen.CODEGEN_VERSION)};
-}}
-
-int sd_vector_width(void)
-{{
-    return SD_W;
-}}
-
-int sd_vector_math(void)
-{{
-#if defined(SD_LIBMVEC) && defined(__GLIBC__)
-    return 1;
-#else
-    return 0;
-#endif
-}}
-#endif /* part 1 */""")
+    out.append(codegen.layout_functions(n, n, nv + 3, nv, total) + '#endif /* part 1 */')
     layout = codegen.Layout(size=n, inputs=n, parameters=nv + 3, values=nv,
                             blocks=info.blocks)
     return codegen.GeneratedSource('\n'.join(out), layout), info
