@@ -110,6 +110,7 @@ def command_eval(args: argparse.Namespace) -> int:
     """Evaluate every term at one state and print one JSON object."""
     from .core.backends import available_backends
     from .core.pipeline import build_model
+    from .core.routes import resolve_route
     system, overrides, gravity = _system_settings_gravity(args)
     coordinates = system.coordinate_names
     q = state_vector(args.q, '--q', coordinates)
@@ -117,8 +118,10 @@ def command_eval(args: argparse.Namespace) -> int:
     qdd = state_vector(args.qdd, '--qdd', coordinates)
     cache_dir = None if args.no_cache else (args.cache_dir or _default_cache_dir())
     backend = args.backend
-    if backend == 'auto' and cache_dir is None:
-        # compiling C pays off only when the library is kept for the next call
+    if backend == 'auto' and cache_dir is None and resolve_route(
+            system, args.route, args.method, 'c')[0] != 'recursive':
+        # compiling C pays off only when the library is kept for the next call (the
+        # recursive kernels compile in seconds and need C)
         backend = next((b for b in available_backends() if b != 'c'), 'auto')
     try:
         model, report = build_model(system, method=args.method, cache_dir=cache_dir,
@@ -165,6 +168,7 @@ def command_modes(args: argparse.Namespace) -> int:
     """Print the natural frequencies and mode shapes at a configuration."""
     from .core.natural_modes import natural_modes
     from .core.pipeline import build_model
+    from .core.routes import resolve_route
     system, overrides, gravity = _system_settings_gravity(args)
     q = state_vector(args.q, '--q', system.coordinate_names)
     hold = [name.strip() for group in args.hold or () for word in group
@@ -427,15 +431,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gravity vector gx gy gz in the world frame (default: the system's)")
     _add_method(p)
     p.add_argument('--backend', choices=('auto', 'c', 'llvm', 'lambda'), default='auto',
-                   help='numeric backend (default auto: compiled C when the cache is used, '
-                        'else the fastest JIT)')
-    p.add_argument('--route', choices=('expanded', 'composed', 'auto', 'recursive'),
-                   default='expanded',
-                   help='evaluation route (c backend): the closed form of the whole chain '
-                        '(default), each arm\'s own kernel with the coupling assembled at '
-                        'evaluation time, auto (both built, the faster kept; a rigid system '
-                        'of 7+ coordinates takes recursive) or recursive (straight-line '
-                        'recursive algorithms, rigid chains, nothing derived)')
+                   help='numeric backend (default auto: compiled C when the cache is used '
+                        'or the route is recursive, else the fastest JIT)')
+    p.add_argument('--route', choices=('auto', 'expanded', 'composed', 'measured', 'recursive'),
+                   default='auto',
+                   help='evaluation route: auto (default: recursive for a rigid system of 7+ '
+                        'coordinates, else expanded; the choice is printed as route and '
+                        'route_note), expanded (the closed form of the whole chain), '
+                        'composed (each arm\'s own kernel with the coupling assembled at '
+                        'evaluation time, c backend), measured (expanded and composed both '
+                        'built, the faster kept) or recursive (straight-line recursive '
+                        'algorithms, rigid chains, c backend, nothing derived)')
     p.add_argument('--cache-dir', default=cache_default,
                    help='model cache directory (default $SERIALDYN_CACHE_DIR, else the '
                         'user cache directory)')

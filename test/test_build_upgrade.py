@@ -207,3 +207,30 @@ def test_split_translation_units_compute_what_one_unit_computes(tmp_path):
     assert np.array_equal(split.mass_matrix_batch(Q), one.mass_matrix_batch(Q))
     np.testing.assert_allclose(x.tau[0], split.evaluate(Q[0], QD[0], QDD[0]).tau,
                                rtol=1e-12, atol=1e-12)
+
+
+def test_a_degraded_recursive_build_is_upgraded_under_its_own_key(tmp_path, monkeypatch):
+    """The recursive route (auto's choice for long rigid chains) is upgraded as well."""
+    doc = json.loads(json.dumps(DOC))
+    doc['parameters']['m2'] = 1.46875              # a source no other test compiled
+    system = system_from_document(doc)
+    root = str(tmp_path / 'cache')
+    with monkeypatch.context() as patch:
+        _optimiser_times_out(patch)
+        degraded, report = build_model(system, cache_dir=root, route='recursive')
+    assert report.route == 'recursive' and report.optimisation == '-O0' and report.degraded
+    reference = _numbers(degraded)
+    keys = [Path(root) / cache.cache_key(system, 'composed', 'c-recursive', level)
+            for level in (compiler.OPTIMISATION, '-O0')]
+    assert not keys[0].exists() and keys[1].is_dir()
+    note = build_worker.upgrade_if_degraded(report, system, doc, root)
+    assert 'in the background' in note, note
+    _wait_for(lambda: keys[0].is_dir() and not keys[1].exists(),
+              'the background -O2 build of the recursive route stored its entry')
+    _wait_for(lambda: build_worker.upgrade_running(root, keys[0].name) is None,
+              'the background build ended')
+    again = load_model(system, cache_dir=root, route='recursive')
+    assert again.report.route == 'recursive' and again.report.optimisation == '-O2'
+    np.testing.assert_allclose(_numbers(again.model), reference, rtol=1e-12, atol=1e-12)
+    _, _, values = _diagnostics(again.report, system)
+    assert values['route'] == 'recursive' and values['optimisation'] == '-O2'

@@ -15,7 +15,7 @@ seeded random states:
 - M symmetric positive definite, :math:`\dot M = C + C^T` (:math:`\dot M - 2C` skew) with
   :math:`\dot M` from central differences of M along :math:`\dot q`;
 - the batch (SIMD) kernel equals the per-state one;
-- ``route='auto'`` measures both and reports its choice, a hit reports the same choice,
+- ``route='measured'`` measures both and reports its choice, a hit reports the same choice,
   and a route that cannot be used is refused with a reason.
 """
 
@@ -129,20 +129,22 @@ def test_composed_batch_equals_per_state(routes):
         assert_same(batch.tau[k], one.tau, 1e-13, 'batch tau')
 
 
-def test_auto_route_measures_and_reports(tmp_path, c_backend):
-    """route='auto' builds both, keeps one and says why; a cache hit says the same."""
+def test_measured_route_measures_and_reports(tmp_path, c_backend):
+    """route='measured' builds both, keeps one and says why; a cache hit says the same."""
     system = _config('mobile_manipulator')
-    built = build_model(system, cache_dir=str(tmp_path), route='auto')
+    built = build_model(system, cache_dir=str(tmp_path), route='measured')
     report = built.report
     assert report.cache_status == 'stored', report.cache_note
     assert report.route in ('composed', 'expanded')
     assert 'us per state' in report.route_note and 'measured at build time' in report.route_note
     assert report.to_json()['route'] == report.route
-    hit = build_model(system, cache_dir=str(tmp_path), route='auto').report
+    hit = build_model(system, cache_dir=str(tmp_path), route='measured').report
     assert hit.cache_status == 'hit'
     assert (hit.route, hit.route_note) == (report.route, report.route_note)
-    # An expanded request is a different cache entry, and says so.
-    assert build_model(system, cache_dir=str(tmp_path)).report.route == 'expanded'
+    # The default (auto: expanded at 6 coordinates) is a different cache entry, and says so.
+    default = build_model(system, cache_dir=str(tmp_path)).report
+    assert default.route == 'expanded' and default.cache_status == 'stored'
+    assert 'route expanded chosen by auto: 6 coordinates' in default.route_note
 
 
 def test_unusable_route_is_refused_with_a_reason():
@@ -151,7 +153,7 @@ def test_unusable_route_is_refused_with_a_reason():
     report = build_model(system, backend='lambda', route='composed').report
     assert report.route == 'expanded'
     assert 'needs the c backend' in report.route_note
-    report = build_model(system, backend='lambda', method='direct', route='auto').report
+    report = build_model(system, backend='lambda', method='direct', route='measured').report
     assert report.route == 'expanded' and 'method composed' in report.route_note
     with pytest.raises(ValueError, match='route must be one of'):
         build_model(system, route='fast')

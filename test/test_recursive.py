@@ -250,18 +250,26 @@ def test_child_build_reports_the_route():
 
 
 def test_route_choice():
-    """auto: recursive for rigid systems of 7+ coordinates with C; refusals fall back."""
+    """auto and measured: recursive for rigid systems of 7+ coordinates with C; else auto
+    is expanded (and says why), measured is left to the build-time measurement."""
     ur5 = load_system(os.path.join(CONFIG, 'mobile_ur5.yaml'))
     case51 = load_system(os.path.join(CONFIG, 'mobile_manipulator.yaml'))
     beams = load_system(os.path.join(CONFIG, 'macro_micro.yaml'))
-    route, note = resolve_route(ur5, 'auto', 'composed', 'c')
-    assert route == 'recursive' and '9 rigid coordinates' in note
-    assert resolve_route(ur5, 'auto', 'direct', 'c')[0] == 'recursive'
+    for chooser in ('auto', 'measured'):
+        route, note = resolve_route(ur5, chooser, 'composed', 'c')
+        assert route == 'recursive' and '9 rigid coordinates' in note
+        assert resolve_route(ur5, chooser, 'direct', 'c')[0] == 'recursive'
+        assert resolve_route(ur5, chooser, 'composed', 'lambda')[0] == 'expanded'
     assert resolve_route(ur5, 'expanded', 'composed', 'c') == ('expanded', '')
-    assert resolve_route(ur5, 'auto', 'composed', 'lambda')[0] == 'expanded'
-    assert resolve_route(case51, 'auto', 'composed', 'c') == ('auto', '')
+    route, note = resolve_route(ur5, 'auto', 'composed', 'lambda')
+    assert 'needs the c backend (backend lambda)' in note, note
+    assert resolve_route(case51, 'measured', 'composed', 'c') == ('measured', '')
+    route, note = resolve_route(case51, 'auto', 'composed', 'c')
+    assert route == 'expanded' and '6 coordinates' in note, note
     assert resolve_route(case51, 'recursive', 'direct', 'c') == ('recursive', '')
-    assert resolve_route(beams, 'auto', 'composed', 'c') == ('auto', '')
+    assert resolve_route(beams, 'measured', 'composed', 'c') == ('measured', '')
+    route, note = resolve_route(beams, 'auto', 'composed', 'c')
+    assert route == 'expanded' and 'large_arm.joints[0].link is flexible' in note, note
     route, note = resolve_route(beams, 'recursive', 'composed', 'c')
     assert route == 'expanded'
     assert 'large_arm.joints[0].link is flexible' in note and 'using expanded' in note

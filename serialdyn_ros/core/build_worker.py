@@ -27,7 +27,7 @@ Line                                                   Meaning
 A second job, ``upgrade`` (:func:`start_upgrade`), rebuilds a description whose cached
 library was degraded (``-O0`` because ``-O2`` exceeded the compile timeout) at ``-O2`` in a
 detached, niced process with a long time limit, and stores it in the cache; the next load
-picks it up.
+picks it up (routes ``expanded`` and ``recursive``, :data:`UPGRADE_ROUTES`).
 
 The request holds the description *document* (already loaded: URDF arms expanded) and its
 ``source`` path, so the child builds the same :class:`~serialdyn_ros.core.description.System`
@@ -61,6 +61,8 @@ STOP_GRACE = 2.0           # s: the longest a kill waits for the child to be rea
 UPGRADE_TIMEOUT = 3600.0   # s: the compile time a background -O2 upgrade may take
 UPGRADE_NICE = 10          # its niceness increment
 UPGRADE_MARK = 'upgrade'   # in the name of its marker directory in the cache
+#: the routes a background -O2 upgrade rebuilds (their cache key depends on nothing measured)
+UPGRADE_ROUTES = ('expanded', 'recursive')
 
 Progress = Callable[[str, Optional[float]], None]
 
@@ -188,7 +190,7 @@ def build_in_child(document: Mapping[Any, Any], source: Optional[str], *, system
                    should_stop: Optional[Callable[[], bool]] = None,
                    progress: Optional[Progress] = None,
                    on_start: Optional[Callable[[ChildBuild], None]] = None,
-                   route: str = 'expanded'):
+                   route: str = 'auto'):
     """
     Build the model of ``document`` in a child process and return it, loaded here.
 
@@ -257,7 +259,7 @@ def upgrade_running(cache_dir: str, key: str) -> Optional[int]:
 
 def start_upgrade(document: Optional[Mapping[Any, Any]], source: Optional[str], *,
                   cache_dir: str, method: str = 'composed',
-                  key: str = '') -> Optional[subprocess.Popen]:
+                  key: str = '', route: str = 'expanded') -> Optional[subprocess.Popen]:
     """
     Start a detached ``-O2`` build of a description whose cached library is degraded.
 
@@ -270,6 +272,8 @@ def start_upgrade(document: Optional[Mapping[Any, Any]], source: Optional[str], 
     runs, a marker ``.tmp-<pid>-...-upgrade-<key>`` in ``cache_dir`` says so (removed by
     the next process that uses the cache once the pid is gone).  Return the process, or
     None when an upgrade of ``key`` (the degraded entry's ``-O2`` key) already runs.
+    ``route`` is the route built (one of :data:`UPGRADE_ROUTES`, whose key does not depend
+    on a measurement).
     """
     if key and upgrade_running(cache_dir, key):
         return None
@@ -277,7 +281,8 @@ def start_upgrade(document: Optional[Mapping[Any, Any]], source: Optional[str], 
     env['PYTHONPATH'] = os.pathsep.join(
         [_package_root()] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
     payload = json.dumps({'job': 'upgrade', 'document': document, 'source': source,
-                          'method': method, 'cache_dir': cache_dir}).encode()
+                          'method': method, 'cache_dir': cache_dir,
+                          'route': route}).encode()
     process = subprocess.Popen([sys.executable, '-m', MODULE], stdin=subprocess.PIPE,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                                start_new_session=True)
@@ -301,15 +306,16 @@ def upgrade_if_degraded(report, system, document: Optional[Mapping[Any, Any]],
     Return what to tell the user, starting with '; ' ('' when nothing was degraded, the
     library is not in ``cache_dir`` or there is none).
     """
-    from . import cache, compiler
+    from . import cache, compiler, pipeline
 
     if not report.degraded or not cache_dir or report.cache_status not in (
             'hit', 'stored', 'rebuilt', 'kept'):
         return ''
-    if getattr(report, 'route', 'expanded') != 'expanded':
+    route = getattr(report, 'route', 'expanded')
+    if route not in UPGRADE_ROUTES:
         return (f'; no background upgrade for route {report.route!r} (`serialdyn cache '
                 f'clear` and a rebuild retry {compiler.OPTIMISATION})')
-    key = cache.cache_key(system, method, 'c', compiler.OPTIMISATION)
+    key = cache.cache_key(system, method, pipeline.key_backend(route), compiler.OPTIMISATION)
     running = upgrade_running(cache_dir, key)
     if running:
         return f'; an {compiler.OPTIMISATION} build runs in the background (pid {running})'
@@ -317,7 +323,7 @@ def upgrade_if_degraded(report, system, document: Optional[Mapping[Any, Any]],
         return ''
     try:
         process = start_upgrade(document, system.source, cache_dir=cache_dir, method=method,
-                                key=key)
+                                key=key, route=route)
     except OSError as error:
         return f'; the background {compiler.OPTIMISATION} build could not start: {error}'
     pid = process.pid if process is not None else upgrade_running(cache_dir, key)
@@ -343,7 +349,10 @@ def _upgrade(request: Mapping[str, Any], emit: Callable[[Dict[str, Any]], None])
     system = system_from_document(document, source=source)
     method = str(request.get('method', 'composed'))
     cache_dir = str(request['cache_dir'])
-    key = cache.cache_key(system, method, 'c', compiler.OPTIMISATION)
+    route = str(request.get('route', 'expanded'))
+    if route not in UPGRADE_ROUTES:
+        raise BuildError(f'no upgrade for route {route!r}')
+    key = cache.cache_key(system, method, pipeline.key_backend(route), compiler.OPTIMISATION)
     if upgrade_running(cache_dir, key):
         raise BuildError(f'an upgrade of {key[:12]} runs already')
     mark = tempfile.mkdtemp(prefix=f'.tmp-{os.getpid()}-', suffix=f'-{UPGRADE_MARK}-{key[:16]}',
@@ -352,7 +361,8 @@ def _upgrade(request: Mapping[str, Any], emit: Callable[[Dict[str, Any]], None])
         compiler.LADDER = (compiler.OPTIMISATION,)
         compiler.COMPILE_TIMEOUT = float(request.get('timeout') or UPGRADE_TIMEOUT)
         report = pipeline.build_model(system, method=method, cache_dir=cache_dir,
-                                      backend='c', accept_fallback=False).report
+                                      backend='c', accept_fallback=False,
+                                      route=route).report
     finally:
         shutil.rmtree(mark, ignore_errors=True)
     emit({'event': 'done', 'key': report.cache_key, 'cache_dir': cache_dir,
@@ -393,7 +403,7 @@ def _build(request: Mapping[str, Any], emit: Callable[[Dict[str, Any]], None]) -
 
     system = system_from_document(request['document'], source=request.get('source'))
     method = str(request.get('method', 'composed'))
-    route = str(request.get('route', 'expanded'))
+    route = str(request.get('route', 'auto'))
 
     def progress(stage: str, seconds: Optional[float]) -> None:
         emit({'event': 'stage', 'stage': stage, 'seconds': seconds})

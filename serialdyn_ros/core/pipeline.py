@@ -93,7 +93,7 @@ from .evaluate import NumericModel
 from .model import SystemModel
 from .model_info import info_mismatch, ModelInfo
 from .route_choice import build_route, check_route
-from .routes import RECURSIVE, resolve_route
+from .routes import DEFAULT_ROUTE, RECURSIVE, resolve_route
 
 METHODS = ('composed', 'direct')
 STAGES = ('load', 'derive', 'generate', 'compile', 'store')
@@ -207,7 +207,7 @@ def _report(status: str, note: str, backend: str, method: str, seconds: Dict[str
         compile_note=compiled.note if compiled is not None else '')
 
 
-def _key_backend(route: str) -> str:
+def key_backend(route: str) -> str:
     """Return the backend part of the cache key of ``route`` (the expanded one is 'c')."""
     return 'c' if route == 'expanded' else f'c-{route}'
 
@@ -221,15 +221,19 @@ def _from_cache(system: System, method: str, found: cache.Loaded) -> NumericMode
 
 
 def _look_up(system: System, method: str, cache_dir: str, seconds: Dict[str, float],
-             start: float, accept_fallback: bool = True, route: str = 'expanded'
-             ) -> Tuple[Optional[BuiltModel], cache.Loaded, str]:
+             start: float, accept_fallback: bool = True, route: str = 'expanded',
+             route_note: str = '') -> Tuple[Optional[BuiltModel], cache.Loaded, str]:
     """Try the keys of the ladder's levels in turn; return (built or None, the first look-up,
-    note)."""
+    note).
+
+    ``route_note`` is why this request resolved to ``route`` (:func:`resolve_route`); it is
+    reported on a hit instead of the note of the request that stored the entry, when set.
+    """
     notes = []
     first: Optional[cache.Loaded] = None
     levels = (compiler.OPTIMISATION,) + compiler.DEGRADED_LEVELS
     for level in levels if accept_fallback else levels[:1]:
-        key = cache.cache_key(system, method, _key_backend(route), level)
+        key = cache.cache_key(system, method, key_backend(route), level)
         found = cache.load(cache_dir, key)
         if found.status == 'hit':
             try:
@@ -244,7 +248,7 @@ def _look_up(system: System, method: str, cache_dir: str, seconds: Dict[str, flo
                     note += f' ({compiled.note}; `serialdyn cache clear` retries '\
                             f'{compiler.OPTIMISATION})'
                 chosen = str(found.manifest.get('route', route))
-                why = str(found.manifest.get('route_note', ''))
+                why = route_note or str(found.manifest.get('route_note', ''))
                 return (BuiltModel(numeric, _report('hit', note, 'c', method, seconds,
                                                     compiled, key, chosen, why)), found, '')
         if first is None:
@@ -259,15 +263,15 @@ def _quiet(stage: str, seconds: Optional[float]) -> None:
 
 
 def cache_keys(system: System, method: str = 'composed',
-               route: str = 'expanded') -> Tuple[str, ...]:
+               route: str = DEFAULT_ROUTE) -> Tuple[str, ...]:
     """Return the keys (one per level of the compiler's ladder) a build is stored under."""
     route, _ = resolve_route(system, check_route(route), method, 'c')
-    return tuple(cache.cache_key(system, method, _key_backend(route), level)
+    return tuple(cache.cache_key(system, method, key_backend(route), level)
                  for level in compiler.LADDER)
 
 
 def load_model(system: System, *, method: str = 'composed', cache_dir: str,
-               backend: str = 'c', route: str = 'expanded') -> Optional[BuiltModel]:
+               backend: str = 'c', route: str = DEFAULT_ROUTE) -> Optional[BuiltModel]:
     """
     Return the model of ``system`` from the cache if it holds a verified entry, else None.
 
@@ -276,23 +280,25 @@ def load_model(system: System, *, method: str = 'composed', cache_dir: str,
     """
     if resolve_backend(backend) != 'c':
         return None
-    route, _ = resolve_route(system, check_route(route), method, 'c')
-    built, _, _ = _look_up(system, method, cache_dir, {}, time.perf_counter(), route=route)
+    route, why = resolve_route(system, check_route(route), method, 'c')
+    built, _, _ = _look_up(system, method, cache_dir, {}, time.perf_counter(), route=route,
+                           route_note=why)
     return built
 
 
 def build_model(system: System, *, method: str = 'composed', cache_dir: Optional[str] = None,
                 backend: str = 'auto', progress: Optional[Progress] = None,
-                accept_fallback: bool = True, route: str = 'expanded') -> BuiltModel:
+                accept_fallback: bool = True, route: str = DEFAULT_ROUTE) -> BuiltModel:
     """
     Return a compiled numeric model of ``system`` and its :class:`BuildReport`.
 
     ``progress`` (optional) is called at the start (``seconds`` None) and end of each of
     :data:`STAGES` that runs.  ``accept_fallback`` False ignores a cached ``-O0`` entry and
-    builds at ``-O2`` again (replacing that entry when it succeeds).  ``route`` is
-    ``expanded``, ``composed``, ``auto`` (:mod:`serialdyn_ros.core.route_choice`) or
-    ``recursive`` (:mod:`serialdyn_ros.core.routes`); the report's ``route`` and
-    ``route_note`` say which one the model uses and why.
+    builds at ``-O2`` again (replacing that entry when it succeeds).  ``route`` is ``auto``
+    (the default: recursive for a rigid system of 7 or more coordinates with the C backend,
+    else expanded; :mod:`serialdyn_ros.core.routes`), ``expanded``, ``composed``,
+    ``measured`` (:mod:`serialdyn_ros.core.route_choice`) or ``recursive``; the report's
+    ``route`` and ``route_note`` say which one the model uses and why.
     """
     progress = progress or _quiet
     if method not in METHODS:
@@ -306,7 +312,7 @@ def build_model(system: System, *, method: str = 'composed', cache_dir: Optional
     if cache_dir is not None and backend == 'c':
         progress('load', None)
         built, found, note = _look_up(system, method, cache_dir, seconds, start,
-                                      accept_fallback, route)
+                                      accept_fallback, route, refusal)
         progress('load', time.perf_counter() - start)
         if built is not None:
             return built
@@ -361,7 +367,7 @@ def _store(system: System, method: str, cache_dir: str, build: KernelBuild,
     """
     requested, chosen, route_note = routes
     compiled = build.compiled
-    key = cache.cache_key(system, method, _key_backend(requested), compiled.optimisation)
+    key = cache.cache_key(system, method, key_backend(requested), compiled.optimisation)
     meta = {'backend': 'c', 'info': build.info.to_json(),
             'code_version': cache.code_version(), 'compile': cache.compile_json(compiled),
             'seconds': {k: round(v, 4) for k, v in seconds.items()},
@@ -376,7 +382,7 @@ def _store(system: System, method: str, cache_dir: str, build: KernelBuild,
         # A full -O2 build supersedes the degraded entries of the same description.
         for level in compiler.DEGRADED_LEVELS:
             cache.remove_entry(cache_dir, cache.cache_key(system, method,
-                                                          _key_backend(requested), level))
+                                                          key_backend(requested), level))
     notes = [n for n in (compiled.note, note, stored_note) if n]
     seconds['total'] = time.perf_counter() - start
     return _report(status, '; '.join(notes), 'c', method, seconds, compiled, key, chosen,

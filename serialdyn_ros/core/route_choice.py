@@ -5,18 +5,21 @@ Both routes compute the same :math:`M, C, G, Kq, \tau` (tested to 1e-12): ``expa
 compiles the closed form of every entry of the whole chain
 (:func:`serialdyn_ros.core.codegen.generate`), ``composed`` compiles each arm's own terms
 and assembles the coupling from them (:mod:`serialdyn_ros.core.compose_numeric`).  Small
-systems are usually faster expanded, long chains composed; ``auto`` builds both, times
+systems are usually faster expanded, long chains composed; ``measured`` builds both, times
 them on the same random states (interleaved rounds, best round per route) and keeps the
 faster one.
 
 ==============  ==================================================================
 ``route``       Meaning
 ==============  ==================================================================
-``expanded``    the closed form of the whole chain (the default)
+``auto``        the default: ``recursive`` for a rigid system of 7 or more
+                coordinates, else ``expanded``, decided from the description
+                (:mod:`.routes`)
+``expanded``    the closed form of the whole chain
 ``composed``    each arm's own kernel plus the coupling assembled numerically (needs
                 the ``c`` backend and ``method='composed'``; otherwise ``expanded``
                 with a note)
-``auto``        both, measured at build time; the faster one is kept and the
+``measured``    both, measured at build time; the faster one is kept and the
                 measurement is in the report's ``route_note`` (a rigid system of 7
                 or more coordinates takes ``recursive``, :mod:`.routes`)
 ``recursive``   the recursive rigid-body algorithms as straight-line C, nothing
@@ -39,8 +42,8 @@ from .description import System
 from .evaluate import NumericModel
 from .model import SystemModel
 
-ROUTES = ('expanded', 'composed', 'auto', 'recursive')
-#: evaluations per round and rounds of the build-time measurement of ``auto``
+ROUTES = ('auto', 'expanded', 'composed', 'measured', 'recursive')
+#: evaluations per round and rounds of the build-time measurement of ``measured``
 MEASURE_STATES = 60
 MEASURE_ROUNDS = 5
 
@@ -98,7 +101,7 @@ def compare_routes(models: Dict[str, NumericModel], count: int = MEASURE_STATES,
 
 def build_route(system: System, symbolic: SystemModel, large, small, backend: str,
                 route: str, progress: Optional[Progress] = None) -> RouteBuild:
-    """Return the kernels of ``route`` (``auto``: both built, the faster kept)."""
+    """Return the kernels of ``route`` (``measured``: both built, the faster kept)."""
     refusal = route_refusal(route, symbolic.method, backend)
     if refusal:
         return RouteBuild(build_kernels(symbolic, backend, progress), 'expanded',

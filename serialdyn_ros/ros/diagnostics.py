@@ -106,6 +106,7 @@ class Diagnostics:
         if report.degraded:
             message += f'; {report.compile_note or "built below " + report.optimisation}'
         return self._status(rt, 'model', level, message, {
+            'route': report.route, 'route_note': report.route_note,
             'optimisation': report.optimisation,
             'target_flags': ' '.join(report.target_flags), 'build_note': report.compile_note,
             'coordinates': ','.join(rt.coordinates), 'backend': rt.model.backend,

@@ -59,7 +59,7 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
                        timeout_parameter: str, what: str = 'model',
                        should_stop: Optional[Callable[[], bool]] = None,
                        on_start: Optional[Callable[[Any], None]] = None,
-                       route: str = 'expanded'):
+                       route: str = 'auto'):
     """
     Return ``(model, report)`` of ``system`` (cache hit, or built in a child process).
 
@@ -75,7 +75,8 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
         found = pipeline.load_model(system, cache_dir=cache_dir, route=route)
         if found is not None:
             logger.info(f'{what}: {system.name!r} loaded from the model cache in '
-                        f'{found.report.seconds["load"] * 1e3:.0f} ms')
+                        f'{found.report.seconds["load"] * 1e3:.0f} ms ('
+                        f'{route_text(found.report)})')
             warn_degraded(found.report, system, document, cache_dir, logger, what)
             return found
     start = time.monotonic()
@@ -117,10 +118,15 @@ def build_model_logged(document: Mapping[Any, Any], system: System, *, cache_dir
         return pipeline.build_model(system, cache_dir=cache_dir or None, progress=progress,
                                     route=route)
     logger.info(f'{what}: {system.name!r} built in {time.monotonic() - start:.1f} s '
-                f'({"; ".join(ended)}; cache: {built.report.cache_status}; route: '
-                f'{built.report.route})')
+                f'({"; ".join(ended)}; cache: {built.report.cache_status}; '
+                f'{route_text(built.report)})')
     warn_degraded(built.report, system, document, cache_dir, logger, what)
     return built
+
+
+def route_text(report: pipeline.BuildReport) -> str:
+    """Return ``route: R`` and, when there is one, why (``route: recursive, route ...``)."""
+    return f'route: {report.route}' + (f', {report.route_note}' if report.route_note else '')
 
 
 def warn_degraded(report: pipeline.BuildReport, system: System, document: Mapping[Any, Any],

@@ -254,13 +254,15 @@ def node_parameters() -> Tuple[ParameterSpec, ...]:
         _spec('cache_dir', Type.STRING, default_cache_dir(),
               'Directory of the derived-model cache ("" = no cache).' + RELOAD_NOTE,
               read_only=True),
-        _spec('route', Type.STRING, 'expanded',
-              'Evaluation route of the model: expanded (the closed form of the whole chain), '
-              "composed (each arm's own kernel, the coupling assembled at evaluation time), "
-              'recursive (rigid chains: the recursive rigid-body algorithms as straight-line '
-              'C, nothing derived) or auto (recursive for a rigid system of 7 or more '
-              'coordinates, else the faster of expanded and composed, measured); a route '
-              'that cannot apply falls back to expanded with the reason in the log.'
+        _spec('route', Type.STRING, 'auto',
+              'Evaluation route of the model: auto (the default: recursive for a rigid '
+              'system of 7 or more coordinates, else expanded), expanded (the closed form of '
+              "the whole chain), composed (each arm's own kernel, the coupling assembled at "
+              'evaluation time), recursive (rigid chains: the recursive rigid-body algorithms '
+              'as straight-line C, nothing derived) or measured (recursive as auto, else the '
+              'faster of expanded and composed, measured at build time); the route used and '
+              'why are in the log, /diagnostics and ~/describe; a route that cannot apply '
+              'falls back to expanded with the reason.'
               + RELOAD_NOTE, read_only=True, check=_route,
               constraints='one of: ' + ', '.join(ROUTES)),
         _spec('command_joints', Type.STRING_ARRAY, [],
