@@ -13,6 +13,7 @@ Check that the model cache stays truthful and bounded (issues 13.16-18 and 15.3)
   build report and never served as ``-O2``; a later ``-O2`` build replaces it.
 """
 
+import ctypes
 import gc
 import json
 import os
@@ -293,3 +294,27 @@ def test_a_compile_timeout_is_reported_and_never_cached_as_o2(tmp_path, monkeypa
     assert np.allclose(_numbers(upgraded), reference, rtol=1e-12, atol=1e-12)
     again, report = build_model(system, cache_dir=str(root))
     assert report.cache_status == 'hit' and report.optimisation == '-O2'
+
+
+def test_a_refused_allocator_flag_is_dropped_alone(tmp_path):
+    """A compiler that refuses GCC's allocator bound still gets the target flags."""
+    real = compiler.find_compiler()
+    if real is None:
+        pytest.skip('no C compiler')
+    wrapper = tmp_path / 'cc-without-param'
+    wrapper.write_text('#!/bin/sh\nfor a in "$@"; do case "$a" in --param*) '
+                       'echo "unknown option $a" >&2; exit 1;; esac; done\n'
+                       f'exec {real} "$@"\n')
+    wrapper.chmod(0o700)
+    text = 'double sd_square(double x) { return x*x; }\n'
+    plain = compiler.compile_source(text, str(tmp_path / 'plain.so'), parts=(0,))
+    assert set(compiler.TUNING_FLAGS + compiler.ALLOCATOR_FLAGS) <= set(plain.flags)
+    refused = compiler.compile_source(text, str(tmp_path / 'refused.so'), str(wrapper),
+                                      parts=(0,))
+    assert set(compiler.TUNING_FLAGS) <= set(refused.flags), refused.flags
+    assert not set(compiler.ALLOCATOR_FLAGS) & set(refused.flags)
+    assert refused.note == '' and not refused.degraded
+    for result in (plain, refused):
+        square = ctypes.CDLL(result.path).sd_square
+        square.restype, square.argtypes = ctypes.c_double, [ctypes.c_double]
+        assert square(3.0) == 9.0

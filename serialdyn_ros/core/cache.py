@@ -130,7 +130,8 @@ def code_version() -> str:
                 with open(os.path.join(_CORE_DIR, name), 'rb') as handle:
                     digest.update(handle.read())
         digest.update(f'{codegen.CODEGEN_VERSION}|{compiler.COMPILE_FLAGS}|'
-                      f'{compiler.TUNING_FLAGS}|{se.__version__}|{platform.machine()}|'
+                      f'{compiler.TUNING_FLAGS}|{compiler.ALLOCATOR_FLAGS}|{se.__version__}|'
+                      f'{platform.machine()}|'
                       f'{_cpu_flags()}'.encode())
         _CODE_VERSION = digest.hexdigest()
     return _CODE_VERSION

@@ -8,6 +8,7 @@ Name                        Meaning
 ``LADDER``                  the levels tried in turn, each for :data:`COMPILE_TIMEOUT`
 ``FALLBACK_OPTIMISATION``   the last level of the ladder (``-O0``)
 ``TUNING_FLAGS``            target flags (``-march=native``: the code follows the CPU)
+``ALLOCATOR_FLAGS``         GCC's register allocator bounded (dropped if refused)
 ``COMPILE_TIMEOUT``         seconds of wall time for one level's compile commands (120)
 ``JOBS``                    compiler processes at once (2)
 :class:`CompileResult`      path, level and flags used, and a note when degraded
@@ -41,6 +42,11 @@ DEGRADED_LEVELS = ('-O1', '-O0')
 COMPILE_FLAGS = (OPTIMISATION, '-fPIC', '-fno-math-errno')
 LINK_FLAGS = ('-shared', '-fPIC')
 TUNING_FLAGS = ('-march=native', '-pthread')
+#: GCC: bound the reload pseudos LRA considers at once.  Its hard-register assignment took
+#: 55 % of -O2 on the 18-DOF recursive kernels (-ftime-report); bounded, the build takes
+#: 30 % less compiler CPU (19.1 -> 13.4 s, UR10 + UR5 + UR5) and the code runs as fast
+#: (per state 9.97 / 9.83 us, batch 2.80 / 2.71 us per state, same library bytes' results)
+ALLOCATOR_FLAGS = ('--param=lra-max-considered-reload-pseudos=10',)
 COMPILE_TIMEOUT = 120.0
 #: compiler processes run at once (the translation units of one source)
 JOBS = 2
@@ -152,7 +158,8 @@ def compile_source(text: str, target: str, compiler: Optional[str] = None,
         with open(src, 'w', encoding='utf-8') as handle:
             handle.write(text)
         errors: List[str] = []
-        attempts = [(TUNING_FLAGS + ('-DSD_LIBMVEC',), ('-lmvec',)), (TUNING_FLAGS, ()),
+        attempts = [(TUNING_FLAGS + ALLOCATOR_FLAGS + ('-DSD_LIBMVEC',), ('-lmvec',)),
+                    (TUNING_FLAGS + ('-DSD_LIBMVEC',), ('-lmvec',)), (TUNING_FLAGS, ()),
                     (('-pthread',), ()), ((), ())]
         rung = 0
         for extra, libs in attempts:
