@@ -10,7 +10,8 @@ script built it).  The parent then loads the entry (the warm load), checks M, C,
 against Pinocchio at seeded random states (agreement before timing), and times, in
 interleaved rounds (best round kept):
 
-- ours: ``NumericModel.evaluate(q, qd, qdd, out=data)`` (M, C, G, K q, tau in one call);
+- ours: ``NumericModel.evaluate(q, qd, qdd, out=data)`` (M, C, G, K q, tau in one call) of
+  the route ``build_model`` takes by default (``auto``; the table says which it took);
 - MCG: Pinocchio's ``crba + computeCoriolisMatrix + computeGeneralizedGravity``;
 - MCG + rnea: the same plus ``rnea`` (tau);
 - batch: ``evaluate_batch`` of 2000 states on one thread per state, against a Python loop
@@ -31,6 +32,7 @@ import json
 import math
 import os
 from pathlib import Path
+import resource
 import signal
 import subprocess
 import sys
@@ -78,22 +80,30 @@ def _write_record(key: str, record: Dict[str, Any]) -> None:
 
 # -- the child: one build --------------------------------------------------------------------
 def extra_routes() -> List[str]:
-    """Return the evaluation routes besides ``expanded`` that the pipeline offers."""
+    """Return the evaluation routes besides the default one that the pipeline offers."""
     try:
         from serialdyn_ros.core.route_choice import ROUTES
     except ImportError:
         return []
-    return [r for r in ROUTES if r not in ('expanded', 'auto')]
+    return [r for r in ROUTES if r not in ('auto', 'measured')]
 
 
-def build_one(name: str, cache_dir: str, method: str, route: str = 'expanded') -> int:
+def _cpu_seconds() -> float:
+    """Return the CPU seconds of this process and its finished children (the compilers)."""
+    own, children = (resource.getrusage(who) for who in (resource.RUSAGE_SELF,
+                                                          resource.RUSAGE_CHILDREN))
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def build_one(name: str, cache_dir: str, method: str, route: str = 'auto') -> int:
     """Build (or find) ``name`` in ``cache_dir``; print one JSON line with the report."""
     from serialdyn_ros.core.pipeline import build_model
 
     system = scale_systems.load(name)
-    options = {} if route == 'expanded' else {'route': route}
-    built = build_model(system, method=method, cache_dir=cache_dir, backend='c', **options)
+    cpu = _cpu_seconds()
+    built = build_model(system, method=method, cache_dir=cache_dir, backend='c', route=route)
     report = built.report.to_json()
+    report['cpu'] = _cpu_seconds() - cpu
     report['size'] = built.model.size
     entry = Path(cache_dir) / built.report.cache_key
     report['source_bytes'] = (entry / 'model.c').stat().st_size if entry.exists() else 0
@@ -106,7 +116,7 @@ def build_one(name: str, cache_dir: str, method: str, route: str = 'expanded') -
 
 
 def build_in_child(name: str, cache_dir: str, method: str, timeout: float,
-                   route: str = 'expanded') -> Dict[str, Any]:
+                   route: str = 'auto') -> Dict[str, Any]:
     """Run :func:`build_one` niced in a child with a time limit; return its report or why not."""
     cmd = ['nice', '-n', '10', sys.executable, '-m', 'bench.bench_scale', '--build-one', name,
            '--cache', cache_dir, '--method', method, '--route', route]
@@ -138,6 +148,7 @@ def build_in_child(name: str, cache_dir: str, method: str, timeout: float,
     if report['cache_status'] != 'hit':
         _write_record(report['cache_key'], {'load': report['load'], 'wall': wall,
                                             'seconds': report['seconds'],
+                                            'cpu': report['cpu'],
                                             'created': time.strftime('%Y-%m-%d %H:%M UTC',
                                                                      time.gmtime())})
     return report
@@ -271,7 +282,10 @@ def measure(name: str, cache_dir: str, timeout: float, quick: bool,
                cold={k: float(stored.get(k, 0.0)) for k in ('derive', 'generate', 'compile')},
                build_load=record.get('load') or (built['load']
                                                  if built['cache_status'] != 'hit' else None),
-               built_at=record.get('created', ''))
+               built_at=record.get('created', ''), route=built['route'],
+               route_note=built['route_note'],
+               cpu=record.get('cpu') or (built['cpu'] if built['cache_status'] != 'hit'
+                                         else None))
     row['cold']['total'] = sum(row['cold'].values())
     start = time.perf_counter()
     loaded = load_model(system, method=method, cache_dir=cache_dir)
@@ -340,7 +354,7 @@ def _load_text(load) -> str:
 
 def _best(row: Dict[str, Any]) -> Tuple[Optional[float], str]:
     """Return the best per-state ratio to MCG over the routes of a row, and its route."""
-    ratios = [] if 'error' in row else [(row['ours'] / row['mcg'], 'expanded')]
+    ratios = [] if 'error' in row else [(row['ours'] / row['mcg'], row['route'])]
     ratios += [(f['ratio'], route) for route, f in row.get('routes', {}).items()
                if 'ratio' in f]
     return min(ratios) if ratios else (None, '')
@@ -369,7 +383,7 @@ def _targets(rows: List[Dict[str, Any]], exponents: Dict[str, Optional[float]]) 
         limit = 30.0 if r['n'] <= 12 else 60.0
         if r['n'] < 10:
             continue
-        colds = [] if 'error' in r else [(r['cold']['total'], 'expanded')]
+        colds = [] if 'error' in r else [(r['cold']['total'], r['route'])]
         colds += [(f['cold'], route) for route, f in r.get('routes', {}).items()
                   if 'cold' in f]
         if not colds:
@@ -391,7 +405,7 @@ def _targets(rows: List[Dict[str, Any]], exponents: Dict[str, Optional[float]]) 
     few = [f'{r["label"]} {r["pin_loop"] / r["batch"]:.1f}×' for r in built
            if r['pin_loop'] / r['batch'] < 10]
     out.append('batch ≥ 10× a Python loop over Pinocchio at every size: ' + (
-        'not measured (the expanded route was not run)' if not built else
+        'not measured (the default route was not run)' if not built else
         'met' if not few else 'NOT met (' + ', '.join(few) + ')'))
     twelve = [r for r in built if r['n'] == 12]
     slower = [f'{r["label"]} {r["batch_threads"] * 1e6:.2f} vs {r["rnea_parallel"] * 1e6:.2f}'
@@ -401,7 +415,7 @@ def _targets(rows: List[Dict[str, Any]], exponents: Dict[str, Optional[float]]) 
         'met' if not slower else 'NOT met (' + ', '.join(slower) + ')'))
     late = [f'{r["label"]} {r["warm"]:.2f} s' for r in built if r['warm'] > 0.2]
     out.append('warm start ≤ 0.2 s (load of the cached entry): ' + (
-        'not measured (the expanded route was not run)' if not built else
+        'not measured (the default route was not run)' if not built else
         'met' if not late else 'NOT met (' + ', '.join(late) + ')'))
     return out
 
@@ -421,8 +435,9 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
     """Return the Markdown body of the scale section."""
     routes = sorted({c for r in rows for c in r.get('routes', {})})
     columns = [f'{c} route: ours / MCG (cold)' for c in routes]
-    header = ('system', 'N', 'level', 'ours', 'ours / MCG', 'ours / (MCG + rnea)',
-              'batch vs loop', 'batch vs rneaInParallel', 'cold [s] (derive/gen/compile)',
+    header = ('system', 'N', 'route', 'level', 'ours', 'ours / MCG', 'ours / (MCG + rnea)',
+              'batch vs loop', 'batch vs rneaInParallel',
+              'cold [s] (derive/gen/compile; CPU)',
               'warm [ms]', 'C [kB]', 'load: build; timing', *columns)
     table_rows = []
     for r in rows:
@@ -430,19 +445,20 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
             first = next((f for f in r.get('routes', {}).values() if 'load' in f), None)
             load = (f'{_load_text(first["load"][0])}; {_load_text(first["load"][1])}'
                     if first else _load_text(r.get('load')))
-            table_rows.append((r['label'], str(r['n']), '-', r['error'], '-', '-', '-', '-',
-                               '-', '-', '-', load,
+            table_rows.append((r['label'], str(r['n']), '-', '-', r['error'], '-', '-', '-',
+                               '-', '-', '-', '-', load,
                                *(_route_text(r.get('routes', {}).get(c)) for c in routes)))
             continue
         cold = r['cold']
         level = r['optimisation'] + (' (fallback)' if r['compile_note'] else '')
+        cpu = f'; {r["cpu"]:.1f}' if r.get('cpu') else ''
         table_rows.append((
-            r['label'], str(r['n']), level, common.fmt_time(r['ours']),
+            r['label'], str(r['n']), r['route'], level, common.fmt_time(r['ours']),
             f'{r["ours"] / r["mcg"]:.2f}', f'{r["ours"] / r["mcg_rnea"]:.2f}',
             f'{r["pin_loop"] / r["batch"]:.1f}×',
             f'{r["rnea_parallel"] / r["batch_threads"]:.2f}×',
             f'{cold["total"]:.1f} ({cold["derive"]:.1f}/{cold["generate"]:.1f}/'
-            f'{cold["compile"]:.1f})', f'{r["warm"] * 1e3:.0f}',
+            f'{cold["compile"]:.1f}{cpu})', f'{r["warm"] * 1e3:.0f}',
             f'{r["source_bytes"] / 1e3:.0f}',
             f'{_load_text(r["build_load"])}; {_load_text(r["timing_load"])}',
             *(_route_text(r.get('routes', {}).get(c)) for c in routes)))
@@ -488,13 +504,17 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
                 'machine (`sd_vector_width`: 8 with AVX-512, 4 with AVX, else 2).  '
                 if built else '') + 'Cold = the build '
             'recorded in the cache entry\'s manifest (derive + generate C + compile, run '
-            f'with `nice -n 10`, at most {timeout:.0f} s per system, one build at a time); '
+            f'with `nice -n 10`, at most {timeout:.0f} s per system, one build at a time; '
+            'CPU: the build process\'s and its compilers\' CPU seconds, which the load does '
+            'not inflate); '
             'warm = verifying and loading the cached entry in this process.  Load: the '
             'machine\'s 1-minute load average before and after the build, and around the '
             'timing ("-": the entry was built by an earlier run that did not record it).  '
             '"(fallback)": -O2 exceeded the compile timeout, the level shown was used and '
             'reported; a background -O2 build then replaces the entry.  "ours" is the '
-            'default (expanded) route; a route column is another evaluation route of the '
+            'default route (`auto`: recursive for a rigid system of 7 or more coordinates, '
+            'else expanded; the route column says which); a route column is another '
+            'evaluation route of the '
             'pipeline (`build_model(route=...)`), built, checked against Pinocchio and timed '
             'the same way.',
             '', 'Systems (`bench/scale_systems.py`, URDF chains from example-robot-data):',
@@ -514,14 +534,15 @@ def main(argv=None) -> int:
                         help='model cache (default: the user cache, reused across runs)')
     parser.add_argument('--method', default='composed', choices=['composed', 'direct'])
     parser.add_argument('--routes', nargs='*', default=None,
-                        help='other evaluation routes to build and time (default: every one '
-                             'the pipeline offers besides expanded; none: just the flag)')
-    parser.add_argument('--skip-expanded', action='store_true',
+                        help='other evaluation routes to build and time (default: expanded, '
+                             'composed and recursive; none: just the flag)')
+    parser.add_argument('--skip-default', '--skip-expanded', dest='skip_expanded',
+                        action='store_true',
                         help='build and time only --routes (their own section, --section)')
     parser.add_argument('--section', default='scale',
                         help='the docs section to write (default %(default)s)')
     parser.add_argument('--build-one', default=None, help=argparse.SUPPRESS)
-    parser.add_argument('--route', default='expanded', help=argparse.SUPPRESS)
+    parser.add_argument('--route', default='auto', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     from serialdyn_ros.core.cache import default_cache_dir
 
@@ -531,7 +552,7 @@ def main(argv=None) -> int:
     command = COMMAND if args.systems == list(scale_systems.SYSTEMS) else \
         'python -m bench.bench_scale --systems ' + ' '.join(args.systems)
     if args.skip_expanded:
-        command = (f'python -m bench.bench_scale --skip-expanded --routes '
+        command = (f'python -m bench.bench_scale --skip-default --routes '
                    f'{" ".join(args.routes or [])} --section {args.section}')
     rows: List[Dict[str, Any]] = []
     for name in args.systems:
