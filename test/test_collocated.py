@@ -96,12 +96,14 @@ def test_linearised_margins(loops):
         assert growth_rate(loops['collocated'], period, int(round(margin / period)) + 1)[0] > 0
 
 
-def _hold_loop(model, law, period, delay, duration, modal_velocity):
+def _hold_loop(model, law, period, delay, duration, modal_velocity, joint_velocity=0.0):
     """Hold POSE with ``law.step`` every ``period``, efforts acting ``delay`` later."""
-    _, free, _ = damping_indices(model)
+    free, micro, _ = damping_indices(model)
     q0 = static_modes(model, POSE)
     qd0 = np.zeros(model.size)
     qd0[free] = modal_velocity
+    large = [i for i in law.actuated_index if i not in set(micro.tolist())]
+    qd0[large] = joint_velocity
     plant = Plant(model, q0, qd0, max_step=5e-4)
     K = model.stiffness_matrix()
     r = law.actuated_index
@@ -115,7 +117,7 @@ def _hold_loop(model, law, period, delay, duration, modal_velocity):
         ros_helpers.advance_delayed(plant, pending, t)
         q, qd = plant.q.copy(), plant.qd.copy()
         energies.append(modal_energy(model.mass_matrix(q), K, free, q, qd, q0))
-        if not energies[-1] < 1e3 * energies[0]:
+        if not energies[-1] < 1e3 * max(energies[0], 1.0):
             break
         step = law.step(q, qd, t, lambda _t: hold)
         assert step.command is not None, step.reason
@@ -124,7 +126,7 @@ def _hold_loop(model, law, period, delay, duration, modal_velocity):
 
 
 def _first_mode_velocity(model, scale):
-    _, free, _ = damping_indices(model)
+    free, _, _ = damping_indices(model)
     q0 = static_modes(model, POSE)
     _, shapes = first_mode(model.mass_matrix(q0), model.stiffness_matrix(), free)
     return scale * shapes[:, 0] / np.max(np.abs(shapes[:, 0]))
@@ -205,3 +207,99 @@ def test_setting_the_same_law_keeps_the_modal_model(macro_micro):
     assert law._modal_model is not None and law.solver.collocated is not None
     law.use_model(macro_micro.with_values({}))
     assert law.control_law == 'collocated' and law.solver.collocated is not None
+
+
+# -- swing damping -------------------------------------------------------------------------
+
+def test_swing_damping_acts_on_the_inertia_the_joints_lack(macro_micro):
+    """
+    The term is -(M_aa - S_aa) c v_a on the large arm; the small arm stays exact.
+
+    Independent routes: M_aa - S_aa = M_af M_ff^-1 M_fa from the blocks of M here, and the
+    forward dynamics of the efforts for the small arm's acceleration.
+    """
+    model = macro_micro
+    law = _law(model, 'collocated')
+    solver = law.solver.collocated
+    a, f = solver.a, solver.f
+    _, micro, micro_in_r = damping_indices(model)
+    B = model.input_matrix()
+    rng = np.random.default_rng(21)
+    for _ in range(10):
+        q = static_modes(model, rng.uniform(-1, 1, model.size))
+        qd = rng.uniform(-0.5, 0.5, model.size)
+        M, h = model.mass_matrix(q), model.generalized_forces(q, qd)
+        a_r, qdd_d = rng.normal(size=len(model.actuated)), rng.normal(size=len(model.actuated))
+        swing = rng.normal(size=a.size)
+        plain = law.solver.solve(M, h, a_r, qdd_d).tau
+        damped = law.solver.solve(M, h, a_r, qdd_d, swing=swing).tau
+        lacking = M[np.ix_(a, f)] @ np.linalg.solve(M[np.ix_(f, f)], M[np.ix_(f, a)])
+        assert np.all(np.linalg.eigvalsh(lacking) > 0.0)
+        assert_allclose(damped[solver.a_in_r], plain[solver.a_in_r] - lacking @ swing,
+                        rtol=1e-10, atol=1e-9)
+        qdd = np.linalg.solve(M, B @ damped - h)
+        assert_allclose(qdd[micro], a_r[micro_in_r], rtol=1e-9, atol=1e-9)
+
+
+def test_swing_filter_is_the_exact_first_order_low_pass():
+    """Held input e from v0: v(t) = e + (v0 - e) exp(-w t), whatever the step sizes."""
+    from serialdyn_ros.core.collocated import SwingDamping
+    swing = SwingDamping(2.0, 10.0, 2)
+    start = np.array([1.0, -2.0])
+    assert_allclose(swing.update(start, 0.0), 2.0 * start)
+    target = np.array([0.5, 3.0])
+    steps = [1e-3, 4e-3, 2e-3, 0.05, 0.01]
+    for dt in steps:
+        out = swing.update(target, dt)
+    expected = target + (start - target) * math.exp(-10.0 * sum(steps))
+    assert_allclose(out, 2.0 * expected, rtol=1e-12)
+    swing.reset()
+    assert_allclose(swing.update(target, 1e-3), 2.0 * target)
+    for bad in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match='must be finite and > 0'):
+            SwingDamping(bad, 10.0, 1)
+
+
+def test_swing_damping_needs_the_collocated_law_and_modes(macro_micro):
+    law = _law(macro_micro, 'exact')
+    with pytest.raises(ValueError, match='needs control_law collocated'):
+        law.set_swing_damping(2.0, 10.0)
+    law.set_control_law('collocated')
+    law.set_swing_damping(2.0, 10.0)
+    with pytest.raises(ValueError, match='needs control_law collocated'):
+        law.set_control_law('exact')
+    law.set_swing_damping(0.0, 10.0)
+    law.set_control_law('exact')
+    rigid = _law(ros_helpers.numeric('case51'), 'collocated')
+    with pytest.raises(ValueError, match='needs modal coordinates'):
+        rigid.set_swing_damping(2.0, 10.0)
+
+
+def test_swing_damping_settles_a_delayed_free_running_swing(macro_micro):
+    """
+    The slow swing of the large arm on its collocated servo, and its damping.
+
+    500 Hz, commands acting 8 ms after their state, the large arm's joints started
+    moving (what a tip pulse leaves): without swing damping the joints are still off the
+    pose by about half the start after 3 s (the swing, barely damped); with it (2/s below
+    10 rad/s) they have returned within a tenth of that, and the modal energy has decayed.
+    """
+    period, delay, duration = 2e-3, 8e-3, 3.0
+    free, micro, _ = damping_indices(macro_micro)
+
+    def run(gain):
+        law = _law(macro_micro, 'collocated')
+        if gain:
+            law.set_swing_damping(gain, 10.0)
+        energies, plant = _hold_loop(macro_micro, law, period, delay, duration, 0.0,
+                                     joint_velocity=0.02)
+        r = law.actuated_index
+        large = [i for i in r if i not in set(micro.tolist())]
+        return energies, np.max(np.abs(plant.q[large] - POSE[large]))
+
+    _, undamped = run(0.0)
+    energies, damped = run(2.0)
+    assert energies.size == int(round(duration / period))
+    assert undamped > 5e-3
+    assert damped < 0.1 * undamped
+    assert energies[-1] < 0.05 * energies.max()

@@ -339,6 +339,9 @@ def test_free_running_macro_micro_stays_bounded(installed_prefix, cache_home, tm
     """
     Free-running on the flexible macro/micro system, the demo picks the collocated law.
 
+    ``--damping`` then turns on the swing damping of the collocated law (not the inertial
+    damping, which destabilises a delayed collocated loop: test_collocated.py).
+
     It used to diverge within seconds (the exact law pumps the modes in proportion to the
     delay; test_collocated.py shows the cause and the fix in the core).  Here: the demo
     says which law it runs, and the run is bounded: exit code 0 with every joint's RMS
@@ -346,8 +349,8 @@ def test_free_running_macro_micro_stays_bounded(installed_prefix, cache_home, tm
     then updated fewer than 100 times per second; no law holds a loop it does not run).
     """
     code, output, summary = _run_demo(installed_prefix, cache_home, tmp_path, 'macro_micro',
-                                      ['--realtime', '--rate', '500'])
-    assert 'collocated law' in output, output
+                                      ['--realtime', '--rate', '500', '--damping'])
+    assert 'collocated law, swing_damping:=2.0' in output, output
     assert code in (0, 1, 3), output
     assert summary is not None, output
     if code != 0:

@@ -38,7 +38,8 @@ acceleration of :class:`ModalModel`, an internal model of the modes driven by th
 alone.  :math:`h_a` holds no elastic force (the stiffness acts on the modal rows only), so
 the measured modal state reaches :math:`\tau_a` only through the small Coriolis and gravity
 terms; without the two feedforward terms (holding a pose they vanish) the law is
-:math:`\tau_a = S_{ar} a_r + h_a`, which the stability figures below are about.  The small arm then gets the exact inverse dynamics *given* :math:`\tau_a`: with
+:math:`\tau_a = S_{ar} a_r + h_a`, which the stability figures below are about.  The small
+arm then gets the exact inverse dynamics *given* :math:`\tau_a`: with
 :math:`\ddot q_m = a_m`, the rows :math:`a, f` give :math:`(\ddot q_a, \ddot q_f)` and the
 rows :math:`m` give :math:`\tau_m`:
 
@@ -63,6 +64,30 @@ the first joint, which is why the macro arm of a macro/micro system is the coars
 one).  :func:`serialdyn_ros.core.delay_margin.delay_margin` computes these figures for a
 model, pose and gains.
 
+Swing damping.  That slow swing is the vibration a free-running macro arm shows after a
+disturbance: the modes follow the joints quasi-statically, so the first modal coordinate
+rings with it (``config/macro_micro.yaml`` after a 200 N, 10 ms tip pulse: about 1.3 rad/s,
+barely damped).  The small arm cannot damp it (its reaction at that frequency needs
+displacements of the order of the swing's acceleration divided by :math:`\omega^2`; measured:
+SAM drifts by tenths of a radian and the swing stays), and more ``kd`` cannot either (the
+modes pinned at the joints, which see :math:`S`, would get the same damping and lose their
+delay margin).  So the large arm's joints get damping on the inertia they lack at low
+frequency only:
+
+.. math::
+
+    \tau_a \mathrel{-}= (M_{aa} - S_{aa})\, c\, \bar v_a, \qquad
+    \dot{\bar v}_a = \omega_c\,(\dot q_a - \dot q_{a,d} - \bar v_a),
+
+a first-order low-pass :math:`\bar v_a` of the joints' velocity error (cut-off
+:math:`\omega_c`, ``swing_cutoff``, between the swing and the pinned modes) times the gain
+:math:`c` (``swing_damping``, 1/s).  Below :math:`\omega_c` the joints' damping becomes about
+:math:`c\,M_{aa}`: with :math:`c = 2\zeta\omega_s` the swing at :math:`\omega_s` gets a
+damping ratio of about :math:`\zeta` (2/s: about 0.7 at 1.5 rad/s); above, it fades as
+:math:`\omega_c/\omega`.  :math:`M_{aa} - S_{aa} = M_{af}M_{ff}^{-1}M_{fa}` is positive
+semi-definite, so the term only removes energy from the joints' velocity error at low
+frequency.  It is part of :math:`\tau_a`, so the small arm's exact efforts account for it.
+
 For a rigid system (no modal coordinates) :math:`S = M` and the law *is* the exact one.
 
 ==================  ==========  ========================================================
@@ -75,6 +100,9 @@ Symbol              Shape       Meaning
 ``qdd_d``           n           the reference's own acceleration (part of ``a_r``)
 ``S``               n_a x n     large-arm rows of the Schur complement of ``M_ff``
 ``tau``             n           efforts, order of the actuated joints
+``c``               scalar      swing damping gain (1/s)
+``omega_c``         scalar      cut-off of the swing damping's low-pass (rad/s)
+``v_a``             n_a         low-passed velocity error of the large arm's joints
 ==================  ==========  ========================================================
 """
 
@@ -83,6 +111,8 @@ from __future__ import annotations
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
+
+from serialdyn_ros.core.simulate import static_modes
 
 #: The control laws of :class:`serialdyn_ros.core.control.ComputedTorque`.
 CONTROL_LAWS = ('exact', 'collocated')
@@ -122,12 +152,15 @@ class CollocatedSolver:
 
     def solve(self, M: np.ndarray, h: np.ndarray, a_r: np.ndarray,
               feedforward: Optional[np.ndarray] = None,
-              modal_feedforward: Optional[np.ndarray] = None):
+              modal_feedforward: Optional[np.ndarray] = None,
+              swing: Optional[np.ndarray] = None):
         """
         Return ``(tau, qdd)`` of the collocated law at ``M``, ``h`` (``M`` checked).
 
         ``feedforward`` (the reference's own acceleration, part of ``a_r``) is applied
-        with the quasi-static modal response (``M_ar``) instead of ``S``.
+        with the quasi-static modal response (``M_ar``) instead of ``S``; ``swing``
+        (``c v_a``, one per large-arm joint) is the swing damping's acceleration, applied
+        with ``M_aa - S_aa``.
         """
         a, f, m, af = self.a, self.f, self.m, self.af
         a_m = a_r[self.m_in_r]
@@ -140,6 +173,8 @@ class CollocatedSolver:
                 tau_a += coupling @ feedforward
             if modal_feedforward is not None:
                 tau_a += M_af @ modal_feedforward
+            if swing is not None:
+                tau_a -= coupling[:, self.a_in_r] @ swing
         else:
             tau_a = M[self._ar] @ a_r + h[a]
         tau[self.a_in_r] = tau_a
@@ -160,9 +195,10 @@ class ModalModel:
     With the joints on their reference :math:`(q_d, \dot q_d, \ddot q_d)`, the modal rows
     give :math:`M_{ff}\ddot q_f = -h_f - M_{fr}\ddot q_d` at the state
     :math:`(q_d, q_f; \dot q_d, \dot q_f)`, integrated here by semi-implicit Euler in steps
-    of at most ``max_step``.  It is started from the measured modal state and then runs on
-    the reference alone (no measurement, so no delay reaches it); its :math:`\ddot q_f`
-    enters the large arm's efforts as :math:`M_{af}\ddot q_f`.
+    of at most ``max_step``.  It starts at rest at the static deflection of the reference
+    pose (:func:`serialdyn_ros.core.simulate.static_modes`) and then runs on the reference
+    alone (no measurement, so no delay reaches it); its :math:`\ddot q_f` enters the large
+    arm's efforts as :math:`M_{af}\ddot q_f`.
     """
 
     def __init__(self, model, actuated_index: Sequence[int], max_step: float = 5e-3) -> None:
@@ -202,8 +238,16 @@ class ModalModel:
         qd = np.array(measured_qd, dtype=float)
         q[self.r], qd[self.r] = q_d, qd_d
         if self.position is None:
-            self.position = np.array(measured_q[self.f], dtype=float)
-            self.velocity = np.array(measured_qd[self.f], dtype=float)
+            # start at rest at the static deflection of the reference pose: started from
+            # the measured modal state, a transient there (a ringing mode) would ring on in
+            # the model, with its structural damping only, and drive the large arm through
+            # M_af for as long
+            try:
+                start = static_modes(self.model, q)
+            except ValueError:
+                start = q
+            self.position = np.array(start[self.f], dtype=float)
+            self.velocity = np.zeros(self.f.size)
             self._last = None
         steps = max(1, int(np.ceil(dt / self.max_step - 1e-9))) if dt > 0.0 else 0
         step = dt / steps if steps else 0.0
@@ -220,3 +264,38 @@ class ModalModel:
             return np.zeros(self.f.size)
         self._last = qdd_f
         return qdd_f
+
+
+class SwingDamping:
+    r"""
+    Low-pass the large arm's joint velocity error: the swing damping's :math:`c\,ar v_a`.
+
+    ``gain`` is :math:`c` (1/s, > 0) and ``cutoff`` :math:`\omega_c` (rad/s, > 0) of the
+    module docstring; the filter is the exact discretisation of the first-order low-pass
+    for a held input, :math:`ar v \leftarrow ar v + (1 - e^{-\omega_c\,dt})(e - ar v)`.
+    """
+
+    def __init__(self, gain: float, cutoff: float, size: int) -> None:
+        """Damp ``size`` joints with ``gain`` below ``cutoff``."""
+        for name, value in (('swing_damping', gain), ('swing_cutoff', cutoff)):
+            if not (np.isfinite(value) and value > 0.0):
+                raise ValueError(f'{name} must be finite and > 0, got {value}')
+        self.gain = float(gain)
+        self.cutoff = float(cutoff)
+        self.filtered = np.zeros(int(size))
+        self._started = False
+
+    def reset(self) -> None:
+        """Start again from the next velocity error."""
+        self.filtered[:] = 0.0
+        self._started = False
+
+    def update(self, velocity_error: np.ndarray, dt: float) -> np.ndarray:
+        """Filter ``velocity_error`` over ``dt`` seconds; return ``c v_a``."""
+        error = np.asarray(velocity_error, dtype=float)
+        if not self._started:
+            self.filtered[:] = error
+            self._started = True
+        elif dt > 0.0:
+            self.filtered += (1.0 - np.exp(-self.cutoff * dt)) * (error - self.filtered)
+        return self.gain * self.filtered

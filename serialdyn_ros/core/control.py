@@ -62,7 +62,8 @@ from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
-from serialdyn_ros.core.collocated import CollocatedSolver, CONTROL_LAWS, ModalModel
+from serialdyn_ros.core.collocated import (
+    CollocatedSolver, CONTROL_LAWS, ModalModel, SwingDamping)
 from serialdyn_ros.core.simulate import predict_ahead, taylor_prediction
 from serialdyn_ros.core.vibration import (
     damping_for, damping_indices, InertialDamping, shifted_reference)
@@ -160,7 +161,8 @@ class InverseDynamicsSolver:
 
     def solve(self, M: np.ndarray, h: np.ndarray, a_r: np.ndarray,
               feedforward: Optional[np.ndarray] = None,
-              modal_feedforward: Optional[np.ndarray] = None) -> InverseDynamics:
+              modal_feedforward: Optional[np.ndarray] = None,
+              swing: Optional[np.ndarray] = None) -> InverseDynamics:
         """
         Return the efforts and accelerations that give the actuated coordinates ``a_r``.
 
@@ -173,7 +175,7 @@ class InverseDynamicsSolver:
         self._check_condition(cond, 'M')
         if self.collocated is not None:
             tau, qdd = self.collocated.solve(M, h, np.asarray(a_r, dtype=float), feedforward,
-                                             modal_feedforward)
+                                             modal_feedforward, swing)
             return InverseDynamics(tau=tau, qdd=qdd, condition=cond)
         if self._identity:
             return InverseDynamics(tau=M @ a_r + h, qdd=np.array(a_r, dtype=float),
@@ -288,6 +290,9 @@ class ComputedTorque:
         #: 'exact' or 'collocated' (:mod:`serialdyn_ros.core.collocated`)
         self.control_law = 'exact'
         self._modal_model: Optional[ModalModel] = None
+        #: swing damping of the collocated law (:class:`SwingDamping`), or None
+        self.swing: Optional[SwingDamping] = None
+        self._swing_settings = (0.0, 0.0)
 
     def set_control_law(self, name: str) -> None:
         """Use the ``exact`` or the ``collocated`` law (see :data:`CONTROL_LAWS`)."""
@@ -296,6 +301,8 @@ class ComputedTorque:
                              f'got {name!r}')
         if name == self.control_law and (name == 'exact') == (self.solver.collocated is None):
             return      # unchanged: keep the modal model's state (a kp change lands here)
+        if name != 'collocated' and self.swing is not None:
+            raise ValueError('swing_damping needs control_law collocated (turn it off first)')
         large = None
         self._modal_model = None
         if name == 'collocated':
@@ -317,6 +324,29 @@ class ComputedTorque:
         self.vibration = damping_for(self.model, settings[0], settings[1], settings[2],
                                      settings[3])
         self._vibration_settings = settings
+
+    def set_swing_damping(self, gain: float, cutoff: float) -> None:
+        """
+        Damp the large arm's slow swing (collocated law, :class:`SwingDamping`); 0: off.
+
+        Raise ValueError unless the law is ``collocated`` and the system has modal
+        coordinates and large-arm joints (the term has nothing to act on otherwise).
+        """
+        settings = (float(gain), float(cutoff))
+        if settings == self._swing_settings:
+            return
+        if not settings[0] > 0.0:
+            if settings[0] != 0.0:
+                raise ValueError(f'swing_damping must be finite and >= 0, got {gain}')
+            self.swing, self._swing_settings = None, settings
+            return
+        collocated = self.solver.collocated
+        if collocated is None:
+            raise ValueError('swing_damping needs control_law collocated')
+        if not collocated.f.size or not collocated.a.size:
+            raise ValueError('swing_damping needs modal coordinates and large-arm joints')
+        self.swing = SwingDamping(settings[0], settings[1], collocated.a.size)
+        self._swing_settings = settings
 
     def set_gains(self, kp: Sequence[float], kd: Sequence[float]) -> None:
         """Set the gains (one per actuated joint, or one for all)."""
@@ -345,7 +375,9 @@ class ComputedTorque:
         self.B = model.input_matrix()
         self.solver = InverseDynamicsSolver(model.size, self.actuated_index, self.B,
                                             self.solver.max_condition)
+        swing, self.swing, self._swing_settings = self._swing_settings, None, (0.0, 0.0)
         self.set_control_law(self.control_law)
+        self.set_swing_damping(*swing)
         self._buffers = (model.create_data(), model.create_data())
         if self._vibration_settings is not None:
             settings, self._vibration_settings = self._vibration_settings, None
@@ -360,6 +392,8 @@ class ComputedTorque:
             self.vibration.reset()
         if self._modal_model is not None:
             self._modal_model.reset()
+        if self.swing is not None:
+            self.swing.reset()
 
     def terms(self, q: np.ndarray, qd: np.ndarray, slot: int = 0) -> Tuple[np.ndarray, ...]:
         """
@@ -454,8 +488,12 @@ class ComputedTorque:
         self._last_time = t
         r = self._r
         a_r = reference_acceleration(qp[r], qdp[r], q_d, qd_d, qdd_d, self.kp, self.kd)
+        swing = None
+        if self.swing is not None and self.solver.collocated is not None:
+            large = self.solver.collocated
+            swing = self.swing.update(qdp[large.a] - qd_d[large.a_in_r], dt)
         try:
-            tau = self.solver.solve(Mp, hp, a_r, qdd_d, modal_feedforward).tau
+            tau = self.solver.solve(Mp, hp, a_r, qdd_d, modal_feedforward, swing).tau
         except SingularityError as error:
             return ControlStep(None, None, False, 'singular', str(error), measured)
         peak = np.abs(tau).max() if tau.size else 0.0

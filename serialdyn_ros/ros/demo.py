@@ -324,7 +324,7 @@ def run(args: argparse.Namespace) -> int:
                           # waited behind a newer one is useless
                           *(['-p', 'latency_compensation:=true', '-p', 'qos_depth:=1']
                             if args.realtime else []),
-                          *(damping_arguments() if args.damping else [])],
+                          *(damping_arguments(law=law) if args.damping else [])],
         'sim_node': ['--ros-args', *common, '-p', f'rate:={float(args.rate)}',
                      '-p', f'max_step:={preset["max_step"]}',
                      '-p', f'disturbance_duration:={IMPULSE_DURATION}',
@@ -345,9 +345,12 @@ def run(args: argparse.Namespace) -> int:
               'cancellation of the measured modal forces pumps energy into the modes in '
               'proportion to the transport delay (see serialdyn_ros.core.collocated); use '
               '--law collocated', file=sys.stderr)
+    damping = ''
+    if args.damping:
+        damping = ', ' + ' '.join(damping_arguments(law=law)[1::2])
     print(f'[demo] {system.name}: joints {", ".join(joints)}; kp={kp:g} kd={kd:g}, '
-          f'{law} law, prediction {prediction * 1e3:g} ms; sim {args.rate:g} Hz {mode}; '
-          f'logs in {log_dir}', flush=True)
+          f'{law} law{damping}, prediction {prediction * 1e3:g} ms; sim {args.rate:g} Hz '
+          f'{mode}; logs in {log_dir}', flush=True)
     processes: Dict[str, subprocess.Popen] = {}
     if args.domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)

@@ -46,8 +46,10 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
                              'for a free-running loop on a system with modal coordinates, '
                              'else exact; see serialdyn_ros.core.collocated)')
     parser.add_argument('--damping', action='store_true',
-                        help="damp the large arm's modes through the small arm "
-                             '(vibration_damping of the dynamics node, documented defaults)')
+                        help="damp the large arm's vibration: through the small arm with "
+                             'the exact law (vibration_damping), the slow swing of the '
+                             "large arm's joints with the collocated law (swing_damping); "
+                             'documented defaults, serialdyn_ros.ros.demo_vibration')
     parser.add_argument('--impulse', metavar='T,FX,FY,FZ', default=None,
                         help="a 10 ms force pulse (N, large arm's tip frame) T s after the "
                              'start of tracking; without --amplitude the reference holds '

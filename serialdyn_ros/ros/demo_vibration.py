@@ -1,12 +1,19 @@
 r"""
 Vibration options of the demo: ``--damping``, ``--impulse`` and the divergence check.
 
-``--damping`` turns on the dynamics node's ``vibration_damping``
-(:mod:`serialdyn_ros.core.vibration`) with :data:`DAMPING_DEFAULTS`: a gain of 2/s on every
-modal coordinate (for ``config/macro_micro.yaml`` an added damping ratio of about 0.1 on
-the first macro mode, 4.9 rad/s with the joints held; the second mode, which SAM's reaction
-hardly reaches, keeps its structural damping), a reference shift that leaks back at
-0.5/s, bounded to 0.5 rad, and a correction bounded to 50 rad/s^2.
+``--damping`` turns on the damping that suits the control law in use:
+
+* exact law (the lockstep loop): the dynamics node's ``vibration_damping``
+  (:mod:`serialdyn_ros.core.vibration`) with :data:`DAMPING_DEFAULTS`: a gain of 2/s on
+  every modal coordinate (for ``config/macro_micro.yaml`` an added damping ratio of about
+  0.1 on the first macro mode, 4.9 rad/s with the joints held; the second mode, which SAM's
+  reaction hardly reaches, keeps its structural damping), a reference shift that leaks back
+  at 0.5/s, bounded to 0.5 rad, and a correction bounded to 50 rad/s^2;
+* collocated law (the free-running loop): ``swing_damping`` with :data:`SWING_DEFAULTS`
+  (:mod:`serialdyn_ros.core.collocated`): with the modes free at the joints, what rings
+  after a disturbance is the large arm's slow swing on its servo (about 1.3 rad/s), which
+  the small arm has no authority over at that frequency; 2/s below 10 rad/s damps it
+  to about critical.
 
 ``--impulse T,FX,FY,FZ`` sends one ``geometry_msgs/WrenchStamped`` to
 ``/sim_node/disturbance``: a force (N, the large arm's tip frame) acting for
@@ -34,6 +41,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 #: ``vibration_damping`` settings of ``--damping`` (gain per mode in 1/s, or one for all).
 DAMPING_DEFAULTS = {'vibration_damping': [2.0], 'vibration_recenter_rate': 0.5,
                     'vibration_max_offset': 0.5, 'vibration_max_acceleration': 50.0}
+#: ``swing_damping`` settings of ``--damping`` with the collocated law (1/s, rad/s).
+SWING_DEFAULTS = {'swing_damping': 2.0, 'swing_cutoff': 10.0}
 #: Duration of the ``--impulse`` pulse (s).
 IMPULSE_DURATION = 0.01
 #: Default ``--diverged`` bound on a window's RMS joint error (rad or m).
@@ -57,9 +66,10 @@ def parse_impulse(text: str) -> Tuple[float, float, float, float]:
     return values
 
 
-def damping_arguments(gains: Optional[Sequence[float]] = None) -> List[str]:
-    """Return the dynamics node's ``-p`` arguments that turn on the damping law."""
-    settings = dict(DAMPING_DEFAULTS)
+def damping_arguments(gains: Optional[Sequence[float]] = None,
+                      law: str = 'exact') -> List[str]:
+    """Return the dynamics node's ``-p`` arguments that turn on the damping of ``law``."""
+    settings = dict(SWING_DEFAULTS if law == 'collocated' else DAMPING_DEFAULTS)
     if gains is not None:
         settings['vibration_damping'] = list(gains)
     out: List[str] = []

@@ -137,9 +137,12 @@ class NodeParameters:
             rt.configure(s.kp_values, s.kd_values, s.max_condition, s.max_effort,
                          s.prediction_time)
             rt.law.latency_compensation = s.latency_compensation
+            if s.control_law != 'collocated':
+                rt.law.set_swing_damping(0.0, s.swing_cutoff)   # before leaving collocated
             rt.law.set_control_law(s.control_law)
             rt.law.set_vibration(s.vibration_gains, s.vibration_recenter,
                                  s.vibration_max_acceleration, s.vibration_max_offset)
+            rt.law.set_swing_damping(s.swing_damping, s.swing_cutoff)
         except ValueError as error:
             return f'{error} (actuated joints: {", ".join(rt.actuated)})'
         rt.law.effort_limit, rt.law.term_limit = EFFORT_LIMIT, TERM_LIMIT
@@ -169,6 +172,7 @@ class NodeParameters:
                 for name in ('kp', 'kd'):
                     if name in checked:
                         broadcast_gains(checked[name], len(rt.actuated), name)
+            check_swing_damping(settings, rt)
         except ValueError as error:
             return SetParametersResult(successful=False, reason=str(error))
         result = None
@@ -199,3 +203,14 @@ class NodeParameters:
         """Log the description warnings that the new values brought."""
         for warning in sorted(set(after.warnings) - set(before.warnings)):
             self.get_logger().warning(warning)
+
+
+def check_swing_damping(settings: Settings, rt: Optional[Runtime]) -> None:
+    """Refuse ``swing_damping`` > 0 without the collocated law or modal coordinates."""
+    if not settings.swing_damping > 0.0:
+        return
+    if settings.control_law != 'collocated':
+        raise ValueError('swing_damping needs control_law collocated (it damps the large '
+                         "arm's swing on the collocated law's servo)")
+    if rt is not None and len(rt.model.coordinates) == len(rt.actuated):
+        raise ValueError(f'swing_damping needs modal coordinates: {rt.system.name!r} has none')

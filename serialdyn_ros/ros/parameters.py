@@ -330,6 +330,16 @@ def node_parameters() -> Tuple[ParameterSpec, ...]:
               "Bound of the small arm's damping acceleration (rad/s^2 or m/s^2).",
               check=_positive('vibration_max_acceleration'),
               setting='vibration_max_acceleration'),
+        _spec('swing_damping', Type.DOUBLE, 0.0,
+              "Collocated law only: damping (1/s) of the large arm's slow swing on its "
+              'servo, applied below swing_cutoff with the inertia its joints lack there '
+              '(serialdyn_ros.core.collocated; about 2 x damping ratio x swing frequency); '
+              '0 = off. Changeable at run time.',
+              check=_non_negative('swing_damping'), setting='swing_damping'),
+        _spec('swing_cutoff', Type.DOUBLE, 10.0,
+              'Cut-off (rad/s) of the swing damping: well above the swing, well below the '
+              'modes pinned at the joints.',
+              check=_positive('swing_cutoff'), setting='swing_cutoff'),
         _spec('max_condition', Type.DOUBLE, DEFAULT_MAX_CONDITION,
               'Refuse to command when the condition number of M exceeds this.',
               check=_condition_bound, setting='max_condition'),
@@ -384,6 +394,8 @@ class Settings:
     vibration_recenter: float = 0.5
     vibration_max_offset: float = 0.5
     vibration_max_acceleration: float = 50.0
+    swing_damping: float = 0.0
+    swing_cutoff: float = 10.0
     max_condition: float = DEFAULT_MAX_CONDITION
     publish_terms: bool = True
     export_level: str = 'none'

@@ -314,6 +314,11 @@ class SimNode(Node):
                 self._advance_to(time.monotonic())
             self.publish_state(self._clock_seconds())
             return
+        if self._holding and not self._awaiting:
+            # the first state: publish it and wait for its efforts (never a step without them)
+            self._offset = self._clock_seconds() - self.plant.time
+            self._publish_lockstep()
+            return
         if self._awaiting:
             if time.monotonic() - self._published_at >= self._lockstep_timeout:
                 if self._holding:
