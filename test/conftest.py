@@ -16,7 +16,6 @@ import os
 from pathlib import Path
 import shutil
 import tempfile
-import threading
 
 import pytest
 
@@ -137,34 +136,26 @@ def installed_prefix():
 
 
 @pytest.fixture(scope='session')
-def model_cache(tmp_path_factory):
+def model_cache():
     """
     Return ``fill(cache_dir, *names)``, which puts the models of ``config/<name>.yaml`` there.
 
-    Each model is built once per session (C backend, into a session template) and its
-    verified cache entry copied into ``cache_dir`` (made private, 0700), so the modules
-    that start nodes on a warm private cache do not compile the same model again; the
-    node then loads it as a cache hit, which checks the entry's SHA-256 as always.
+    Each model is built once per session (C backend, into the session template of
+    ``ros_helpers.built``, which the core tests' ``numeric('case51')`` and
+    ``numeric('case52')`` share) and its verified cache entry copied into ``cache_dir``
+    (made private, 0700), so the modules that start nodes on a warm private cache do not
+    compile the same model again; the node then loads it as a cache hit, which checks the
+    entry's SHA-256 as always.
     """
     import ros_helpers
-    from serialdyn_ros.core.description import system_from_document
-    from serialdyn_ros.core.pipeline import build_model
-
-    template = tmp_path_factory.mktemp('model-cache-template') / 'serialdyn_ros'
-    keys = {}
-    lock = threading.Lock()
 
     def fill(cache_dir, *names):
         cache_dir = Path(cache_dir)
         cache_dir.mkdir(parents=True, exist_ok=True)
         os.chmod(cache_dir, 0o700)
         for name in names:
-            with lock:
-                if name not in keys:
-                    built = build_model(system_from_document(ros_helpers.document(name)),
-                                        cache_dir=str(template))
-                    keys[name] = built.report.cache_key
-            shutil.copytree(template / keys[name], cache_dir / keys[name],
+            key = ros_helpers.built(name).report.cache_key
+            shutil.copytree(ros_helpers.template_cache() / key, cache_dir / key,
                             dirs_exist_ok=True)
         return cache_dir
 

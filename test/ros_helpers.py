@@ -6,12 +6,16 @@ mobile manipulator with a flexible forearm, so that the modal coordinates come l
 ROS helpers import rclpy lazily, so the core tests that use :func:`system` need no ROS.
 """
 
+import atexit
 import copy
 import functools
 import os
 from pathlib import Path
+import shutil
 import signal
 import subprocess
+import tempfile
+import threading
 import time
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
@@ -52,15 +56,53 @@ def system(name: str) -> System:
     raise KeyError(name)
 
 
+#: The configuration file of the :func:`system` names that are one (built by :func:`built`).
+CONFIGURATIONS = {'case51': 'mobile_manipulator', 'case52': 'macro_micro'}
+
+_BUILD_LOCK = threading.Lock()
+_BUILT: Dict[str, Any] = {}
+_TEMPLATE: List[Path] = []
+
+
+def built(config: str):
+    """
+    Return the :class:`BuiltModel` of ``config/<config>.yaml`` (C backend, once per session).
+
+    The model is built with :func:`serialdyn_ros.core.pipeline.build_model` (what the node
+    loads) into a private session cache directory, the template that the ``model_cache``
+    fixture of test/conftest.py copies into the nodes' caches: a session compiles each
+    configuration once, whether the core tests or the node tests ask first.
+    """
+    from serialdyn_ros.core.pipeline import build_model
+    with _BUILD_LOCK:
+        if config not in _BUILT:
+            if not _TEMPLATE:
+                root = Path(tempfile.mkdtemp(prefix='serialdyn-test-models-'))
+                atexit.register(shutil.rmtree, root, ignore_errors=True)
+                _TEMPLATE.append(root / PACKAGE)
+            _BUILT[config] = build_model(system_from_document(document(config)),
+                                         cache_dir=str(_TEMPLATE[0]))
+        return _BUILT[config]
+
+
+def template_cache() -> Path:
+    """Return the session cache directory :func:`built` stores its models in."""
+    return _TEMPLATE[0]
+
+
 @functools.lru_cache(maxsize=None)
 def numeric(name: str) -> NumericModel:
     """
     Return the numeric model of :func:`system` ``name`` (derived once per session).
 
-    The backend is symengine's (LLVM if available): it compiles in a second, and the
-    node-layer tests check the control and integration maths, not the C backend.  Do not
+    ``case51`` and ``case52`` are the compiled C models of their configuration files
+    (:func:`built`, shared with the node tests' caches): the sampled control loops run
+    their 10^4 to 10^5 evaluations some 20 times faster than on symengine's backend.  The
+    others use symengine's backend (LLVM if available), which compiles in a second.  Do not
     change its values in a test (the model is shared).
     """
+    if name in CONFIGURATIONS:
+        return built(CONFIGURATIONS[name]).model
     backends = [b for b in available_backends() if b != 'c']
     return compile_model(derive(system(name)), backend=backends[0])
 
