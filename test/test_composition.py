@@ -221,11 +221,18 @@ def test_variants_symbolic_coriolis_numeric(name):
     """
     C_comp, C_dir = systems.composed(name).coriolis(), systems.direct(name).coriolis()
     names = sorted({str(x) for e in list(C_comp) + list(C_dir) for x in e.free_symbols})
+    symbols = [se.Symbol(x) for x in names]
+    # each matrix evaluated in double precision as an expression tree (symengine's lambda
+    # backend, common subexpressions shared): what subs() with RealDouble values computes,
+    # without rebuilding the tens of MB of expressions once per state
+    evaluate = {label: se.Lambdify(symbols, list(C), backend='lambda', cse=True)
+                for label, C in (('composed', C_comp), ('direct', C_dir))}
     rng = np.random.default_rng(sum(map(ord, name)))
     for _ in range(3):
-        values = {se.Symbol(x): se.RealDouble(float(rng.uniform(-1.0, 1.0))) for x in names}
-        a = np.array([[float(e) for e in row] for row in C_comp.subs(values).tolist()])
-        b = np.array([[float(e) for e in row] for row in C_dir.subs(values).tolist()])
+        values = [float(rng.uniform(-1.0, 1.0)) for _ in names]
+        a = np.asarray(evaluate['composed'](values), dtype=float).reshape(C_comp.shape)
+        b = np.asarray(evaluate['direct'](values), dtype=float).reshape(C_dir.shape)
+        assert np.all(np.isfinite(a)) and np.any(a != 0.0), name
         assert_same(a, b, f'{name}: symbolic C')
 
 
