@@ -6,7 +6,9 @@ Measure vibration damping on the free-running macro/micro loop (``demo --realtim
 ``config/macro_micro.yaml`` holds its initial pose (the simulator starts at the static
 equilibrium) while a tip impulse (``--impulse``, 10 ms) excites the first macro mode; two
 runs, free-running at ``--rate``: (a) structural damping only (``damping_ratio`` 0.005),
-(b) ``--damping`` (inertial damping through SAM, :mod:`serialdyn_ros.core.vibration`).
+(b) ``--damping`` (inertial damping through SAM with the exact law,
+:mod:`serialdyn_ros.core.vibration`; swing damping with the collocated law, the default
+free-running, :mod:`serialdyn_ros.core.collocated`).
 From each run's tracking record (``--record-tracking``, which holds the modal coordinates):
 
 * the first mode's coordinate :math:`\eta_1 = (\Phi^{-1}(q_f - \bar q_f))_1`, with
@@ -150,6 +152,12 @@ def analyse(case: Dict[str, object], pulse: float, max_effort: Optional[float]) 
     return out
 
 
+def damping_label(args) -> str:
+    """Return what ``--damping`` turns on for the run's law (demo_vibration)."""
+    law = args.law if args.law != 'auto' else ('exact' if args.lockstep else 'collocated')
+    return 'swing damping' if law == 'collocated' else 'inertial damping'
+
+
 def main(argv=None) -> int:
     """Run both cases, print and publish the table, write the figure."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
@@ -214,7 +222,8 @@ def main(argv=None) -> int:
         from serialdyn_ros import cli
         cli.main(['plot', 'macro_micro', '--what', 'modal', '--input',
                   str(cases[0]['record']), '--label', 'structural damping 0.005',
-                  '--compare', f'inertial damping={cases[1]["record"]}', '--output', figure])
+                  '--compare', f'{damping_label(args)}={cases[1]["record"]}',
+                  '--output', figure])
     common.publish(args, NAME, TITLE, body,
                    f'python -m bench.bench_vibration --rate {args.rate:g} --impulse '
                    f'{args.impulse} --duration {args.duration:g}'

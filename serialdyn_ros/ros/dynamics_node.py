@@ -496,6 +496,8 @@ class DynamicsNode(NodeParameters, ModelService, Node):
     # -- watchdog and diagnostics --------------------------------------------------------
     def timer_callback(self) -> None:
         """Run the watchdog, install models, note term subscribers, publish /diagnostics."""
+        if stop_requested() or not self.context.ok():
+            return      # shutting down: the EventsExecutor may still fire a timer
         self._wanted_terms = [pub.get_subscription_count() > 0
                               for pub in self._term_publishers]
         self.swap_callback()
