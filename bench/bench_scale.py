@@ -522,6 +522,23 @@ def render(rows: List[Dict[str, Any]], timeout: float) -> str:
     return '\n'.join(body)
 
 
+def _command(args: argparse.Namespace) -> str:
+    """Return the command line that reproduces this run's section."""
+    if args.systems == list(scale_systems.SYSTEMS) and args.routes is None \
+            and not args.skip_expanded and args.section == 'scale':
+        return COMMAND
+    words = ['nice -n 10 python -m bench.bench_scale']
+    if args.systems != list(scale_systems.SYSTEMS):
+        words.append('--systems ' + ' '.join(args.systems))
+    if args.skip_expanded:
+        words.append('--skip-default')
+    if args.routes is not None:
+        words.append(' '.join(['--routes', *args.routes]))
+    if args.section != 'scale':
+        words.append(f'--section {args.section}')
+    return ' '.join(words)
+
+
 def main(argv=None) -> int:
     """Build, check and time the systems; print and write the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
@@ -549,11 +566,7 @@ def main(argv=None) -> int:
     cache_dir = args.cache or default_cache_dir()
     if args.build_one:
         return build_one(args.build_one, cache_dir, args.method, args.route)
-    command = COMMAND if args.systems == list(scale_systems.SYSTEMS) else \
-        'python -m bench.bench_scale --systems ' + ' '.join(args.systems)
-    if args.skip_expanded:
-        command = (f'python -m bench.bench_scale --skip-default --routes '
-                   f'{" ".join(args.routes or [])} --section {args.section}')
+    command = _command(args)
     rows: List[Dict[str, Any]] = []
     for name in args.systems:
         rows.append(measure(name, cache_dir, args.timeout, args.quick, args.method,
@@ -564,7 +577,8 @@ def main(argv=None) -> int:
             text += (f'\n\nIncomplete run: {len(rows)} of {len(args.systems)} systems '
                      'measured so far.')
         title = 'Scale: 6 to 18 DOF against Pinocchio (issue 15)' + (
-            f' — route {", ".join(args.routes or [])} alone' if args.skip_expanded else '')
+            f' — route {", ".join(args.routes or [])} alone' if args.skip_expanded else
+            f' — the default beside {", ".join(args.routes)}' if args.routes else '')
         common.publish(args, args.section, title, text, command)
     print(text)
     return 0

@@ -43,9 +43,10 @@ COMPILE_FLAGS = (OPTIMISATION, '-fPIC', '-fno-math-errno')
 LINK_FLAGS = ('-shared', '-fPIC')
 TUNING_FLAGS = ('-march=native', '-pthread')
 #: GCC: bound the reload pseudos LRA considers at once.  Its hard-register assignment took
-#: 55 % of -O2 on the 18-DOF recursive kernels (-ftime-report); bounded, the build takes
-#: 30 % less compiler CPU (19.1 -> 13.4 s, UR10 + UR5 + UR5) and the code runs as fast
-#: (per state 9.97 / 9.83 us, batch 2.80 / 2.71 us per state, same library bytes' results)
+#: 55 % of -O2 on the 18-DOF recursive kernels (-ftime-report).  With the recursive route's
+#: outputs stored early (backends/recursive.py), the two terms units of UR10 + UR5 + UR5
+#: take 9.5 s of compiler CPU instead of 12.9 s (best of 3 at load 3-4; either change
+#: alone gains nothing), the whole build 15.0-15.4 s instead of 16.2-17.9 s
 ALLOCATOR_FLAGS = ('--param=lra-max-considered-reload-pseudos=10',)
 COMPILE_TIMEOUT = 120.0
 #: compiler processes run at once (the translation units of one source)
