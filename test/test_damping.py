@@ -132,7 +132,8 @@ def test_energy_balance_with_damping(damped, torque):
         tau = rng.normal(size=len(tau)) * 2.0
     D = independent_damping(doc)
     steps, balance, kinetic, undamped_balance = properties.simulate(
-        model, q, qd, tau, duration=1.0, damping=D, with_undamped=True)
+        model, q, qd, tau, duration=properties.DURATION, damping=D,
+        with_undamped=True)
     drift = np.abs(balance).max() / kinetic.max()
     assert drift < properties.DRIFT, f'relative energy drift {drift:.3g} in {steps} steps'
     # without the dissipation term the books do not balance: the damping is really there

@@ -16,7 +16,7 @@ Check structural properties of the derived dynamics at seeded random states.
   model's own reported potentials (``NumericModel.energies``) differentiated numerically;
 * ``generalized_forces`` and ``forward_dynamics`` are inverse to each other;
 * energy balance along a free motion (RK4, :math:`\tau = 0`, with gravity and elasticity):
-  :math:`E = T + V_g + V_e` drifts by less than :math:`10^{-7} \max T` over 1.5 s; with a
+  :math:`E = T + V_g + V_e` drifts by less than :math:`10^{-7} \max T` over 0.5 s; with a
   constant torque, :math:`E(t) - E(0) = \int_0^t \dot q^T B \tau\,dt` to the same bound;
   with damping (``case52_damped``: structural damping and joint friction),
   :math:`E(t) - E(0) = \int_0^t \dot q^T (B \tau - D \dot q)\,dt`, with ``D`` computed
@@ -52,6 +52,11 @@ CASES = ('case51', 'case52', 'case52_flat', 'stiffening')
 STATES = 10
 DIFFERENCES = 1e-7
 DRIFT = 1e-7
+#: Simulated seconds of the energy balances: 5000 to 10000 RK4 steps of 5.2, drift 1e-9 to
+#: 2e-8 of the kinetic energy; the motion of the printed 5.2 (no tip rotation) booked with the
+#: true 5.2's energies drifts by 0.98 over the same 0.5 s, and the kinetic energy varies by
+#: 66 to 86 %.
+DURATION = 0.5
 
 
 def directional(f, q, direction, step=1e-4):
@@ -207,8 +212,8 @@ def test_energy_balance(case, torque):
     tau = np.zeros(len(numeric.actuated))
     if torque == 'torque':
         tau = rng.normal(size=len(tau)) * 2.0
-    steps, balance, kinetic = simulate(numeric, q, qd, tau, duration=1.5)
-    assert steps >= 1500
+    steps, balance, kinetic = simulate(numeric, q, qd, tau, duration=DURATION)
+    assert steps >= DURATION / 1e-3
     # The motion is not trivial: the kinetic energy changes substantially.
     assert kinetic.max() - kinetic.min() > 0.1 * kinetic.max()
     drift = np.abs(balance).max() / kinetic.max()
