@@ -93,7 +93,7 @@ def test_child_build_matches_the_direct_route_and_reports_stages(tmp_path):
 
 
 def test_without_a_usable_cache_the_entry_is_private_and_removed(tmp_path, private_tmp):
-    doc = ros_helpers.document('macro_micro')
+    doc = ros_helpers.document('mobile_manipulator')
     report = build_worker.build_in_child(doc, None, cache_dir=None).report
     assert report.cache_status == 'disabled'
     blocker = tmp_path / 'not_a_directory'
