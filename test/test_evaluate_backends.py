@@ -95,8 +95,25 @@ def _states(n, count, seed):
         rng.normal(size=(count, n))
 
 
+_COMPILED = {}
+
+
+def _compiled(model, backend='auto'):
+    """
+    Return ``compile_model(model, backend=backend)``, compiled once in this module.
+
+    The numeric models are immutable (test_the_model_is_immutable_and_derives_nothing), so
+    the tests that only evaluate share one per symbolic model and backend; the tests of
+    compiling itself (composed = direct, the fallback without a compiler) compile their own.
+    """
+    key = (id(model), backend)
+    if key not in _COMPILED:
+        _COMPILED[key] = (model, compile_model(model, backend=backend))
+    return _COMPILED[key][1]
+
+
 def _check_against_reference(model, backend, seed):
-    numeric = compile_model(model, backend=backend)
+    numeric = _compiled(model, backend)
     assert numeric.backend == backend
     ref = Reference(model, numeric.parameter_vector)
     Q, QD, QDD = _states(model.size, 4, seed)
@@ -142,7 +159,7 @@ def test_flexible_backend_matches_symbolic_model(flexible, backend):
 
 @pytest.mark.parametrize('backend', available_backends())
 def test_batch_equals_single_states(flexible, backend):
-    numeric = compile_model(flexible, backend=backend)
+    numeric = _compiled(flexible, backend)
     Q, QD, QDD = _states(flexible.size, 300, seed=3)
     for threads in (1, 2):
         batch = numeric.evaluate_batch(Q, QD, QDD, threads=threads)
@@ -174,7 +191,7 @@ def test_case51_matches_pinocchio(case51):
     pytest.importorskip('pinocchio')
     from bench.pin_reference import pinocchio_model, terms
 
-    numeric = compile_model(case51)
+    numeric = _compiled(case51)
     model, data = pinocchio_model(case51.system)
     Q, QD, _ = _states(numeric.size, 5, seed=5)
     for q, qd in zip(Q, QD):
@@ -187,8 +204,8 @@ def test_case51_matches_pinocchio(case51):
 
 @pytest.mark.parametrize('backend', available_backends())
 def test_parameters_and_gravity_change_without_rederiving(flexible, backend):
-    numeric = compile_model(flexible, backend=backend)
-    reference = compile_model(flexible, backend='lambda')
+    numeric = _compiled(flexible, backend)
+    reference = _compiled(flexible, 'lambda')
     q, qd, _ = _states(numeric.size, 1, seed=6)
     before = numeric.evaluate(q[0], qd[0]).buffer.copy()
     original = numeric
@@ -213,7 +230,7 @@ def test_parameters_and_gravity_change_without_rederiving(flexible, backend):
 
 
 def test_out_buffer_is_reused_and_inputs_are_checked(case51):
-    numeric = compile_model(case51)
+    numeric = _compiled(case51)
     out = numeric.create_data()
     q, qd, qdd = _states(numeric.size, 1, seed=7)
     result = numeric.evaluate(q[0], qd[0], qdd[0], out=out)
@@ -270,7 +287,7 @@ def test_a_present_compiler_gives_the_c_backend():
 
 
 def test_the_model_is_immutable_and_derives_nothing(case51):
-    numeric = compile_model(case51)
+    numeric = _compiled(case51)
     with pytest.raises(AttributeError, match='immutable'):
         numeric.size = 3
     with pytest.raises(AttributeError, match='immutable'):
@@ -290,7 +307,7 @@ def test_the_model_is_immutable_and_derives_nothing(case51):
 @pytest.mark.parametrize('backend', available_backends())
 def test_threads_with_their_own_data_agree_with_one_thread(case51, backend):
     """Two threads, each with its own Data (and one sharing convenience calls): exact."""
-    numeric = compile_model(case51, backend=backend)
+    numeric = _compiled(case51, backend)
     Q, QD, QDD = _states(numeric.size, 200, seed=9)
     expected = [numeric.evaluate(q, qd, qdd).buffer.copy() for q, qd, qdd in zip(Q, QD, QDD)]
     masses = [numeric.mass_matrix(q) for q in Q]
