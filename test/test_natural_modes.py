@@ -42,9 +42,14 @@ def run(*words):
 
 
 @pytest.fixture(scope='module')
-def cache_dir(tmp_path_factory):
-    """Return one model cache for the module (the eval calls then load the library)."""
-    return str(tmp_path_factory.mktemp('cache'))
+def cache_dir(tmp_path_factory, model_cache):
+    """
+    Return one model cache for the module, holding the session's build of the system.
+
+    Every command then loads the library (a cache hit, its SHA-256 checked) instead of the
+    first one compiling it again.
+    """
+    return str(model_cache(tmp_path_factory.mktemp('cache'), SYSTEM))
 
 
 def evaluate(cache_dir, q, gravity=None):
