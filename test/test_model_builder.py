@@ -60,7 +60,7 @@ def test_a_system_beyond_max_coordinates_is_refused_before_deriving():
 
 
 def test_progress_is_logged_with_times_and_a_hit_is_one_line(tmp_path):
-    doc = ros_helpers.document('macro_micro')
+    doc = ros_helpers.document('mobile_manipulator')
     doc['parameters']['g0'] = 9.80           # a key of its own
     (model, _), log = _build(doc, cache_dir=str(tmp_path / 'cache'))
     text = log.text()
