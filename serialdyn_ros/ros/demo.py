@@ -86,13 +86,22 @@ from serialdyn_ros.ros.reference import (
     add_trajectory_message, ReferenceTracker, TrajectoryError)
 
 #: Gains and simulation settings per embedded configuration (natural frequency sqrt(kp),
-#: critically damped kd = 2 sqrt(kp)).
+#: critically damped kd = 2 sqrt(kp)).  ``max_step`` is the simulator's RK4 substep in
+#: lockstep; free-running (``--realtime``) it is ``realtime_max_step``, so that the Python
+#: plant keeps real time on a shared machine: macro_micro's fastest mode (163 rad/s with
+#: the joints free) is then at h w = 0.16, and 2 s of free motion differ from a 0.1 ms
+#: integration by 5e-4 rad (3.5e-5 at 0.5 ms), at half the CPU.
 PRESETS: Dict[str, Dict[str, float]] = {
-    'mobile_manipulator': {'kp': 100.0, 'kd': 20.0, 'max_step': 5e-4},
-    'macro_micro': {'kp': 400.0, 'kd': 40.0, 'max_step': 5e-4},
+    'mobile_manipulator': {'kp': 100.0, 'kd': 20.0, 'max_step': 5e-4,
+                           'realtime_max_step': 1e-3},
+    'macro_micro': {'kp': 400.0, 'kd': 40.0, 'max_step': 5e-4, 'realtime_max_step': 1e-3},
 }
-DEFAULT_PRESET = {'kp': 100.0, 'kd': 20.0, 'max_step': 5e-4}
+DEFAULT_PRESET = {'kp': 100.0, 'kd': 20.0, 'max_step': 5e-4, 'realtime_max_step': 5e-4}
 STARTUP_TIMEOUT = 120.0
+#: Free-running, the monitor samples the newest state at most this often (s): taking every
+#: state of a 1 kHz simulator cost it 40 % of a core, which the simulator and the
+#: controller it measures need on a 2-core machine.  The statistics are over the samples.
+REALTIME_SAMPLE_PERIOD = 0.004
 #: QoS of the recorded topics: the 1 kHz streams best effort with a deep queue (no
 #: acknowledgements that could slow the loop), the rest reliable, ~/coordinates latched.
 _STREAM = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
@@ -140,9 +149,16 @@ def executable_dir() -> Path:
 class Monitor(Node):
     """Measure the tracking error of the actuated joints against the streamed reference."""
 
-    def __init__(self, joints: Sequence[str]) -> None:
-        """Subscribe to joint_states, the reference and /diagnostics."""
+    def __init__(self, joints: Sequence[str], sample_period: float = 0.0) -> None:
+        """
+        Subscribe to joint_states, the reference and /diagnostics.
+
+        ``sample_period`` > 0 (free-running): keep only the newest state (best effort,
+        depth 1) and take one at most every ``sample_period`` seconds (see
+        :data:`REALTIME_SAMPLE_PERIOD`); 0: every state.
+        """
         super().__init__('demo_monitor')
+        self.sample_period = float(sample_period)
         self.joints = tuple(joints)
         #: (stamp, desired, measured) of every tracked sample, after :meth:`keep_samples`
         self.samples: Optional[List[tuple]] = None
@@ -170,8 +186,11 @@ class Monitor(Node):
         self.modal_names: List[str] = []
         self.impulse: Optional[ImpulseSender] = None
         self.payload = self.payload_watch = None    # demo_payload.attach
+        states_qos = qos_profile_sensor_data if not self.sample_period else QoSProfile(
+            depth=1, history=HistoryPolicy.KEEP_LAST,
+            reliability=ReliabilityPolicy.BEST_EFFORT)
         self.create_subscription(JointState, 'joint_states', self.joint_states_callback,
-                                 qos_profile_sensor_data)
+                                 states_qos)
         self.create_subscription(JointTrajectory, '/dynamics_node/reference',
                                  self.reference_callback, 10)
         self.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics_callback,
@@ -326,7 +345,8 @@ def run(args: argparse.Namespace) -> int:
                             if args.realtime else []),
                           *(damping_arguments(law=law) if args.damping else [])],
         'sim_node': ['--ros-args', *common, '-p', f'rate:={float(args.rate)}',
-                     '-p', f'max_step:={preset["max_step"]}',
+                     '-p', 'max_step:='
+                     f'{preset["realtime_max_step" if args.realtime else "max_step"]}',
                      '-p', f'disturbance_duration:={IMPULSE_DURATION}',
                      '-p', f'lockstep:={"false" if args.realtime else "true"}',
                      '-p', f'publish_clock:={"false" if args.realtime else "true"}',
@@ -355,7 +375,7 @@ def run(args: argparse.Namespace) -> int:
     if args.domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     rclpy.init()
-    monitor = Monitor(joints)
+    monitor = Monitor(joints, REALTIME_SAMPLE_PERIOD if args.realtime else 0.0)
     if args.record_tracking is not None:
         monitor.keep_samples(
             f'{system.name}: demo tracking, {mode}, kp={kp:g} kd={kd:g}, sim {args.rate:g} Hz',
@@ -481,6 +501,8 @@ def _monitor(args, monitor: Monitor, executor, processes, joints, types, log_dir
                   f'({simulated:.1f} s simulated)', file=sys.stderr)
             break
         executor.spin_once(timeout_sec=max(0.0, min(next_print - now, 0.1)))
+        if monitor.sample_period:
+            time.sleep(monitor.sample_period)
         failure = first_failure(processes, log_dir)
         if failure:
             print(f'[demo] error: {failure}', file=sys.stderr)
