@@ -241,8 +241,12 @@ def test_swing_damping_acts_on_the_inertia_the_joints_lack(macro_micro):
         assert_allclose(qdd[micro], a_r[micro_in_r], rtol=1e-9, atol=1e-9)
 
 
-def test_swing_filter_is_the_exact_first_order_low_pass():
-    """Held input e from v0: v(t) = e + (v0 - e) exp(-w t), whatever the step sizes."""
+def test_swing_filter_is_the_exact_second_order_low_pass():
+    """
+    Held input e from (y1, y2) = (v0, v0): y2(T) = e + (v0 - e)(1 + w T) exp(-w T).
+
+    The analytic step response of two first-order stages at w, whatever the step sizes.
+    """
     from serialdyn_ros.core.collocated import SwingDamping
     swing = SwingDamping(2.0, 10.0, 2)
     start = np.array([1.0, -2.0])
@@ -251,7 +255,8 @@ def test_swing_filter_is_the_exact_first_order_low_pass():
     steps = [1e-3, 4e-3, 2e-3, 0.05, 0.01]
     for dt in steps:
         out = swing.update(target, dt)
-    expected = target + (start - target) * math.exp(-10.0 * sum(steps))
+    total = sum(steps)
+    expected = target + (start - target) * (1.0 + 10.0 * total) * math.exp(-10.0 * total)
     assert_allclose(out, 2.0 * expected, rtol=1e-12)
     swing.reset()
     assert_allclose(swing.update(target, 1e-3), 2.0 * target)
@@ -303,3 +308,48 @@ def test_swing_damping_settles_a_delayed_free_running_swing(macro_micro):
     assert undamped > 5e-3
     assert damped < 0.1 * undamped
     assert energies[-1] < 0.05 * energies.max()
+
+
+def _jittery_tracking(model, swing, duration=8.0, rate=500.0, delay=5e-3, jitter=5e-3):
+    """Track a sum of sines, each command acting delay + Exp(jitter) after its state."""
+    law = _law(model, 'collocated')
+    if swing:
+        law.set_swing_damping(swing, 10.0)
+    law.prediction_time = 0.5 / rate
+    r = law.actuated_index
+    reference = SineReference(np.zeros(r.size), [0.3], 0.2, 2.0)
+
+    def desired(t):
+        p, v, a = reference.sample([t])
+        return p[0], v[0], a[0]
+
+    plant = Plant(model, static_modes(model, np.zeros(model.size)), np.zeros(model.size),
+                  max_step=1e-3)
+    plant.set_efforts(law.step(plant.q.copy(), plant.qd.copy(), 0.0, desired).command)
+    rng = np.random.default_rng(3)
+    period, pending, errors = 1.0 / rate, [], []
+    for k in range(int(round(duration * rate))):
+        t = k * period
+        ros_helpers.advance_delayed(plant, pending, t)
+        errors.append(plant.q[r] - desired(t)[0])
+        if not np.max(np.abs(errors[-1])) < 1.0:
+            break
+        step = law.step(plant.q.copy(), plant.qd.copy(), t, desired)
+        at = max(t + delay + rng.exponential(jitter), pending[-1][0] if pending else 0.0)
+        pending.append((at, step.command))
+    errors = np.array(errors)
+    return errors, np.sqrt(np.mean(errors[errors.shape[0] // 4:] ** 2, axis=0))
+
+
+def test_swing_damping_keeps_a_jittery_loop_stable(macro_micro):
+    """
+    500 Hz, every command acting 5 ms + Exp(5 ms) after its state, a sum of sines.
+
+    With the swing damping the run stays bounded and tracks within 0.1 rad for 4 s.  With a
+    first-order low-pass in the swing damping this loop diverged within 2 s (its lagged
+    term reached the frequency where the delay limits the loop); without swing damping it
+    is stable too (README: the large arm's RMS error halves with it over 24 s).
+    """
+    errors, _ = _jittery_tracking(macro_micro, 2.0, duration=4.0)
+    assert errors.shape[0] == 2000
+    assert np.max(np.abs(errors)) < 0.1

@@ -77,14 +77,15 @@ frequency only:
 .. math::
 
     \tau_a \mathrel{-}= (M_{aa} - S_{aa})\, c\, \bar v_a, \qquad
-    \dot{\bar v}_a = \omega_c\,(\dot q_a - \dot q_{a,d} - \bar v_a),
+    \bar v_a = \frac{\omega_c^2}{(s + \omega_c)^2}\,(\dot q_a - \dot q_{a,d}),
 
-a first-order low-pass :math:`\bar v_a` of the joints' velocity error (cut-off
-:math:`\omega_c`, ``swing_cutoff``, between the swing and the pinned modes) times the gain
-:math:`c` (``swing_damping``, 1/s).  Below :math:`\omega_c` the joints' damping becomes about
-:math:`c\,M_{aa}`: with :math:`c = 2\zeta\omega_s` the swing at :math:`\omega_s` gets a
-damping ratio of about :math:`\zeta` (2/s: about 0.7 at 1.5 rad/s); above, it fades as
-:math:`\omega_c/\omega`.  :math:`M_{aa} - S_{aa} = M_{af}M_{ff}^{-1}M_{fa}` is positive
+a second-order low-pass :math:`\bar v_a` of the joints' velocity error (cut-off
+:math:`\omega_c`, ``swing_cutoff``, between the swing and the pinned modes;
+:class:`SwingDamping`) times the gain :math:`c` (``swing_damping``, 1/s).  Below
+:math:`\omega_c` the joints' damping becomes about :math:`c\,M_{aa}`: with
+:math:`c = 2\zeta\omega_s` the swing at :math:`\omega_s` gets a damping ratio of about
+:math:`\zeta` (2/s: about 0.7 at 1.5 rad/s); above, it fades as
+:math:`(\omega_c/\omega)^2`.  :math:`M_{aa} - S_{aa} = M_{af}M_{ff}^{-1}M_{fa}` is positive
 semi-definite, so the term only removes energy from the joints' velocity error at low
 frequency.  It is part of :math:`\tau_a`, so the small arm's exact efforts account for it.
 
@@ -268,11 +269,18 @@ class ModalModel:
 
 class SwingDamping:
     r"""
-    Low-pass the large arm's joint velocity error: the swing damping's :math:`c\,ar v_a`.
+    Low-pass the large arm's joint velocity error: the swing damping's :math:`c\,\bar v_a`.
 
     ``gain`` is :math:`c` (1/s, > 0) and ``cutoff`` :math:`\omega_c` (rad/s, > 0) of the
-    module docstring; the filter is the exact discretisation of the first-order low-pass
-    for a held input, :math:`ar v \leftarrow ar v + (1 - e^{-\omega_c\,dt})(e - ar v)`.
+    module docstring.  The low-pass is of second order, two first-order stages at
+    :math:`\omega_c` (critically damped): above :math:`\omega_c` the term fades as
+    :math:`(\omega_c/\omega)^2`, so that it adds next to nothing at the frequency where the
+    delay limits the loop (a first-order stage left a tenth of :math:`c M_{aa}` there, with
+    90 degrees of lag, and a jittery 500 Hz loop with 5 ms + Exp(5 ms) of delay diverged
+    with it and not without it).  Each update is the exact solution for an input held over
+    ``dt``: with :math:`u_i = y_i - e` and :math:`\alpha = e^{-\omega_c dt}`,
+    :math:`u_1 \leftarrow \alpha u_1` and
+    :math:`u_2 \leftarrow \alpha (u_2 + \omega_c\,dt\,u_1)`; :math:`\bar v_a = y_2`.
     """
 
     def __init__(self, gain: float, cutoff: float, size: int) -> None:
@@ -282,11 +290,13 @@ class SwingDamping:
                 raise ValueError(f'{name} must be finite and > 0, got {value}')
         self.gain = float(gain)
         self.cutoff = float(cutoff)
+        self.first = np.zeros(int(size))
         self.filtered = np.zeros(int(size))
         self._started = False
 
     def reset(self) -> None:
         """Start again from the next velocity error."""
+        self.first[:] = 0.0
         self.filtered[:] = 0.0
         self._started = False
 
@@ -294,8 +304,12 @@ class SwingDamping:
         """Filter ``velocity_error`` over ``dt`` seconds; return ``c v_a``."""
         error = np.asarray(velocity_error, dtype=float)
         if not self._started:
+            self.first[:] = error
             self.filtered[:] = error
             self._started = True
         elif dt > 0.0:
-            self.filtered += (1.0 - np.exp(-self.cutoff * dt)) * (error - self.filtered)
+            decay = np.exp(-self.cutoff * dt)
+            u1, u2 = self.first - error, self.filtered - error
+            self.filtered = error + decay * (u2 + self.cutoff * dt * u1)
+            self.first = error + decay * u1
         return self.gain * self.filtered
