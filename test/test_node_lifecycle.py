@@ -157,7 +157,9 @@ def _gone(pid, timeout=20.0):
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_a_long_startup_logs_progress_and_stops_at_once(installed_prefix, work, sig):
-    process = _start(installed_prefix, work, _write_slow(work / 'slow.yaml'))
+    # route expanded: the default (auto) builds a rigid 7+ coordinate system on the
+    # recursive route, which derives nothing, so 'deriving the equations' would never come
+    process = _start(installed_prefix, work, _write_slow(work / 'slow.yaml'), 'route:=expanded')
     wait_until(lambda: 'deriving the equations' in process.output() or not process.alive(),
                120.0, 'the start-up progress in the log')
     output = process.output()
@@ -188,7 +190,8 @@ def test_a_slow_reload_keeps_the_loop_and_stops_at_its_time_limit(installed_pref
                                                                    ros):
     system_file = work / 'reload.yaml'
     shutil.copy(ros_helpers.CONFIG / 'mobile_manipulator.yaml', system_file)
-    process = _start(installed_prefix, work, system_file, 'reload_timeout:=6.0')
+    process = _start(installed_prefix, work, system_file, 'reload_timeout:=6.0',
+                     'route:=expanded')      # the slow derivation (see above)
     ros_helpers.wait_for_service(ros, process, f'{NODE}/describe')
     commands = ros.subscribe(Float64MultiArray, f'{NODE}/commands')
     stream = Stream(ros, rate=200.0)
