@@ -75,7 +75,9 @@ def test_bench_scale_quick(tmp_path):
     assert '| system' in stdout and '| case 5.1' in stdout and 'Targets (issue 15)' in stdout
     text = output.read_text()
     assert '<!-- bench:scale begin -->' in text and '<!-- bench:scale end -->' in text
-    assert 'Reproduce: `python -m bench.bench_scale --systems case51' in text
+    # the exact command of this run (bench_scale builds niced, and --routes with no route)
+    assert ('Reproduce: `nice -n 10 python -m bench.bench_scale --systems case51 --routes '
+            '--quick`') in text
 
 
 def test_scale_systems_have_the_sizes_of_the_issue():
