@@ -20,6 +20,13 @@ zero-order hold: without it the exact inverse dynamics of the undamped flexible 
 slowly destabilises its modes at 1 kHz.  ``--realtime`` runs the simulator on the wall
 clock instead (commands act when they arrive).  ``--duration`` is simulated time.
 
+The reference node streams windows of :data:`REFERENCE_HORIZON` seconds at
+:data:`REFERENCE_RATE` Hz: a starved reference node (a loaded machine) must not leave the
+loop past the end of its last window, where a trajectory holds its last point.  With its
+defaults (1 s windows at 20 Hz) that happened in lockstep runs under load: the dynamics node
+held while the reference moved, and the error jumped when the next window came (those runs
+received 51 windows over the run where good ones got 57-66).
+
 This process monitors the loop: it samples the reference it sees at every ``joint_states``
 stamp, prints the tracking error once a second and, at the end, a summary (RMS error per
 joint, update rate, compute time p50/p99 from ``/dynamics_node/describe``).  Exit code 0 on
@@ -98,6 +105,10 @@ PRESETS: Dict[str, Dict[str, float]] = {
 }
 DEFAULT_PRESET = {'kp': 100.0, 'kd': 20.0, 'max_step': 5e-4, 'realtime_max_step': 5e-4}
 STARTUP_TIMEOUT = 120.0
+#: Seconds ahead covered by each reference window, and windows per second (simulated
+#: seconds in lockstep): a stall of the reference node up to about 4.8 s stays covered.
+REFERENCE_HORIZON = 5.0
+REFERENCE_RATE = 5.0
 #: Free-running, the monitor samples the newest state at most this often (s): taking every
 #: state of a 1 kHz simulator cost it 40 % of a core, which the simulator and the
 #: controller it measures need on a 2-core machine.  The statistics are over the samples.
@@ -320,7 +331,8 @@ def run(args: argparse.Namespace) -> int:
     log_dir = Path(tempfile.mkdtemp(prefix='serialdyn-demo-'))
     common = ['-p', f'system_file:={system_file}']
     reference_args = ['--ros-args', *common, '-r', '~/reference:=/dynamics_node/reference',
-                      '-p', f'use_sim_time:={"false" if args.realtime else "true"}']
+                      '-p', f'use_sim_time:={"false" if args.realtime else "true"}',
+                      '-p', f'horizon:={REFERENCE_HORIZON}', '-p', f'rate:={REFERENCE_RATE}']
     if args.amplitude is not None:
         reference_args += ['-p', f'amplitude:=[{float(args.amplitude)}]']
     elif args.impulse is not None:
