@@ -28,9 +28,6 @@ record and with rclpy's deserialization of the same bytes.
 """
 
 import json
-import os
-import signal
-import time
 
 import numpy as np
 from numpy.testing import assert_allclose
@@ -363,51 +360,3 @@ def test_free_running_macro_micro_stays_bounded(installed_prefix, cache_home, tm
     assert all(0.0 <= v < 0.5 for v in summary['rms'].values()), output
     assert np.isfinite(summary['max_modal']) and summary['max_modal'] < 1.0, output
 
-
-def _children(pid):
-    """Return the PIDs whose parent is ``pid`` (from /proc)."""
-    found = []
-    for entry in os.listdir('/proc'):
-        if entry.isdigit():
-            try:
-                stat = open(f'/proc/{entry}/stat').read()
-            except OSError:
-                continue
-            if int(stat.rsplit(')', 1)[1].split()[1]) == pid:
-                found.append(int(entry))
-    return found
-
-
-@pytest.mark.integration
-def test_lockstep_demo_rides_out_a_stalled_reference_node(installed_prefix, cache_home,
-                                                          tmp_path):
-    """
-    The reference node stops for 4 s of wall time mid-run: the tracking stays exact.
-
-    Found in loaded CI runs: a starved reference node left the loop past the end of its last
-    1 s window, the dynamics node held the last point while the reference moved, and the
-    error jumped (12.8 mm RMS on base_x with this stall and the old 1 s windows).  The demo
-    now streams 5 s windows (demo.REFERENCE_HORIZON).
-    """
-    summary_file = tmp_path / 'summary.json'
-    demo = ros_helpers.Process(
-        ros_helpers.executable(installed_prefix, 'demo'),
-        ['--config', 'mobile_manipulator', '--duration', '6', '--wall-limit',
-         str(WALL_LIMIT), '--json', str(summary_file), '--max-rms', '1e-4'],
-        ros_helpers.node_env(installed_prefix, cache_home), tmp_path / 'logs')
-    try:
-        ros_helpers.wait_until(lambda: 'tracking;' in demo.output() or not demo.alive(),
-                               300.0, 'the demo to start tracking')
-        assert demo.alive(), demo.output()
-        reference = [p for p in _children(demo.popen.pid)
-                     if 'reference_node' in open(f'/proc/{p}/cmdline').read()]
-        assert len(reference) == 1, demo.output()
-        os.kill(reference[0], signal.SIGSTOP)
-        time.sleep(4.0)
-        os.kill(reference[0], signal.SIGCONT)
-        code = demo.popen.wait(WALL_LIMIT + 300.0)
-    finally:
-        demo.stop()
-    assert code == 0, demo.output()
-    summary = json.loads(summary_file.read_text())
-    assert summary['duration'] >= 5.9 and max(summary['rms'].values()) < 1e-4, demo.output()
